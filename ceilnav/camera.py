@@ -1,0 +1,263 @@
+"""The measurement model: how a ceiling cross seen from a robot pose lands in the image.
+
+This is the one place the model is written; every residual, localizer and the simulator's truth
+call it. Frames and symbols follow docs/conventions.md.
+
+Model, for a robot pose ``(x_r, y_r, theta_r)`` and a cross ``(x_m, y_m, theta_m)`` on a ceiling
+at ``depth`` metres above the camera's optical centre:
+
+    p_robot = [R(theta_r)^T (m_xy - r_xy) - mount_xy, depth]    (3,) relative to the optical centre
+    p_cam   = R_robot_cam^T p_robot
+    q       = lens(p_cam)                                         (2,) raw pixels (u right, v down)
+    theta_i = symmetric image angle of the two arms (four-fold circular mean), in [0, pi/2)
+
+with ``R_robot_cam = Rz(mount.theta) Rx(roll) Ry(pitch) M`` and ``M = diag(1, -1, 1)`` when the
+image is mirrored (a reflection), the identity otherwise. The lens is any mrcal lens model: OpenCV's
+distortion models are mrcal's ``LENSMODEL_OPENCV4/5/8/12``, evaluated by mrcal exactly as OpenCV's
+``projectPoints`` does.
+
+With a pinhole lens ``fx = fy = f``, no mount offset, no tilt, ``mount.theta = 0``, not mirrored, this
+is the seed's 1.2 with ``k = f / depth``: ``(u - cx, v - cy, theta_i) = image_from_world(...)``.
+
+Example:
+    >>> import numpy as np
+    >>> cam = Camera.pinhole(f=500.0, cx=320.0, cy=240.0, image_size=(640, 480), h_m=2.5)
+    >>> q, th = cam.project(np.array([[0.0, 0.0, 0.0]]), np.array([[0.5, 0.2, 0.3]]))
+    >>> np.round(q, 3).tolist(), round(float(th[0]), 6)
+    ([[420.0, 280.0]], 0.3)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mrcal
+import numpy as np
+
+from ceilnav.angles import quarter_diff, wrap_quarter
+
+
+@dataclass(frozen=True)
+class Mount:
+    """The camera's optical centre in the robot frame and the direction of the image +u axis.
+
+    x, y: metres, robot frame (x forward, y left). theta: radians, direction of image +u in the
+    robot frame. z: height of the optical centre above the floor, or None when unknown.
+    """
+
+    x: float = 0.0
+    y: float = 0.0
+    theta: float = 0.0
+    z: float | None = None
+
+
+def rot_x(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def rot_y(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rot_z(a: float) -> np.ndarray:
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def symmetric_arm_angle(d1, d2):
+    """Image angle of a cross from the image directions d1, d2 (N, 2) of its two arms.
+
+    Lens distortion, unequal fx and fy, and tilt make the image of a cross non-conformal: the two
+    arms are not exactly perpendicular in the image, so "one arm's angle modulo pi/2" depends on
+    which arm. ceilnav uses the symmetric definition, the four-fold circular mean of both arms:
+    ``theta_i = arg(exp(4i alpha_1) + exp(4i alpha_2)) / 4`` in [0, pi/2). For a conformal image
+    it is exactly either arm's angle modulo pi/2.
+    """
+    a1 = 4 * np.arctan2(d1[..., 1], d1[..., 0])
+    a2 = 4 * np.arctan2(d2[..., 1], d2[..., 0])
+    return wrap_quarter(np.arctan2(np.sin(a1) + np.sin(a2), np.cos(a1) + np.cos(a2)) / 4)
+
+
+def arm_angle_from_image(theta_i, dq_da, iterations: int = 3):
+    """Invert ``symmetric_arm_angle``: the robot-frame arm angle phi (N,) in [0, pi/2).
+
+    theta_i: (N,) image angles; dq_da: (N, 2, 2) local linear map from robot-plane directions to
+    image directions. Newton's method on the scalar map phi -> theta_i(phi), started from the
+    direction that a single arm at theta_i maps back to.
+    """
+    b = np.linalg.inv(dq_da)
+    phi = np.arctan2(b[:, 1, 0] * np.cos(theta_i) + b[:, 1, 1] * np.sin(theta_i),
+                     b[:, 0, 0] * np.cos(theta_i) + b[:, 0, 1] * np.sin(theta_i))
+
+    def image_angle(p):
+        d1 = np.einsum("nij,nj->ni", dq_da, np.stack([np.cos(p), np.sin(p)], -1))
+        d2 = np.einsum("nij,nj->ni", dq_da, np.stack([-np.sin(p), np.cos(p)], -1))
+        return symmetric_arm_angle(d1, d2)
+
+    h = 1e-4
+    for _ in range(iterations):
+        r = quarter_diff(image_angle(phi), theta_i)
+        slope = quarter_diff(image_angle(phi + h), image_angle(phi - h)) / (2 * h)
+        phi = phi - r / slope
+    return wrap_quarter(phi)
+
+
+@dataclass(frozen=True)
+class CeilingRays:
+    """Detections turned into rays in the robot frame, ready for planar geometry.
+
+    a:     (N, 2) ceiling point per metre of depth, relative to the optical centre, robot frame:
+           the cross centre is at ``mount_xy + depth * a``.
+    phi:   (N,) direction of one arm in the robot frame, modulo pi/2, in [0, pi/2).
+    da_dq: (N, 2, 2) Jacobian of ``a`` with respect to the pixel (u, v): maps pixel noise to the
+           ceiling.
+    """
+
+    a: np.ndarray
+    phi: np.ndarray
+    da_dq: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.phi)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """An upward camera on a robot: lens, image size, mirroring, mount, tilt and ceiling depth.
+
+    lensmodel:  mrcal lens model name, e.g. ``LENSMODEL_OPENCV5`` or ``LENSMODEL_PINHOLE``.
+    intrinsics: (Nintrinsics,) mrcal order ``fx, fy, cx, cy, distortion...``.
+    image_size: (width, height) in pixels.
+    h_m:        optical centre to ceiling distance for crosses without a height of their own.
+    """
+
+    lensmodel: str
+    intrinsics: np.ndarray
+    image_size: tuple[int, int]
+    mirrored: bool = False
+    mount: Mount = field(default_factory=Mount)
+    tilt: tuple[float, float] = (0.0, 0.0)  # (roll, pitch), radians
+    h_m: float | None = None
+
+    def __post_init__(self):
+        n = mrcal.lensmodel_num_params(self.lensmodel)
+        intr = np.asarray(self.intrinsics, float).reshape(-1)
+        if intr.size != n:
+            raise ValueError(f"{self.lensmodel} takes {n} intrinsics, got {intr.size}")
+        object.__setattr__(self, "intrinsics", intr)
+        R = rot_z(self.mount.theta) @ rot_x(self.tilt[0]) @ rot_y(self.tilt[1])
+        if self.mirrored:
+            R = R @ np.diag([1.0, -1.0, 1.0])
+        object.__setattr__(self, "_R_robot_cam", R)
+
+    @classmethod
+    def pinhole(cls, f, cx, cy, image_size, **kw) -> "Camera":
+        """A distortion-free camera with square pixels of focal length f."""
+        return cls("LENSMODEL_PINHOLE", np.array([f, f, cx, cy], float), tuple(image_size), **kw)
+
+    @property
+    def R_robot_cam(self) -> np.ndarray:
+        """(3, 3) maps camera-frame vectors to the robot frame (a reflection when mirrored)."""
+        return self._R_robot_cam
+
+    @property
+    def focal_px(self) -> float:
+        """Mean focal length in pixels."""
+        return float(0.5 * (self.intrinsics[0] + self.intrinsics[1]))
+
+    @property
+    def k_px_per_m(self) -> float | None:
+        """f / h: pixels per metre on the reference ceiling."""
+        return None if self.h_m is None else self.focal_px / self.h_m
+
+    def depth_of(self, z) -> np.ndarray:
+        """Depth above the optical centre of crosses at heights z (N,), NaN meaning 'reference'.
+
+        A cross with a height of its own needs the camera's height (mount.z); one without uses h_m.
+        """
+        z = np.asarray(z, float)
+        out = np.full(z.shape, np.nan if self.h_m is None else self.h_m)
+        has = np.isfinite(z)
+        if np.any(has):
+            if self.mount.z is None:
+                raise ValueError("crosses have heights but the camera's mount.z is unknown")
+            out[has] = z[has] - self.mount.z
+        if not np.all(np.isfinite(out)):
+            raise ValueError("no ceiling depth: the calibration has no h_m and the crosses no z")
+        return out
+
+    # ----------------------------------------------------------------------------- world to image
+    def project(self, poses, landmarks, depth=None, get_gradients=False):
+        """Pixel position and image angle of crosses seen from robot poses.
+
+        poses:     (N, 3) robot poses (x, y, theta), broadcast against landmarks.
+        landmarks: (N, 3) crosses (x, y, theta).
+        depth:     (N,) ceiling depth above the optical centre; default h_m.
+        Returns q (N, 2) raw pixels and theta_i (N,) in [0, pi/2). With ``get_gradients`` also
+        dq_dpose (N, 2, 3) and dq_dlandmark (N, 2, 2) (with respect to the cross's x, y).
+        """
+        poses = np.atleast_2d(np.asarray(poses, float))
+        landmarks = np.atleast_2d(np.asarray(landmarks, float))
+        poses, landmarks = np.broadcast_arrays(poses, landmarks)
+        n = len(poses)
+        depth = np.broadcast_to(self.h_m if depth is None else np.asarray(depth, float), (n,))
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+        dx, dy = landmarks[:, 0] - poses[:, 0], landmarks[:, 1] - poses[:, 1]
+        px, py = c * dx + s * dy, -s * dx + c * dy  # R(theta_r)^T (m - r)
+        p_robot = np.stack([px - self.mount.x, py - self.mount.y, depth], -1)
+        R = self.R_robot_cam
+        p_cam = p_robot @ R  # row form of R^T p
+        q, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
+        # the two arms' directions in the robot frame, then their image directions
+        psi = landmarks[:, 2] - poses[:, 2]
+        arms_robot = np.stack([np.stack([np.cos(psi), np.sin(psi), np.zeros(n)], -1),
+                               np.stack([-np.sin(psi), np.cos(psi), np.zeros(n)], -1)], 1)
+        dq_arms = np.einsum("nij,nkj->nki", dq_dpcam, arms_robot @ R)  # (N, 2 arms, 2)
+        theta_i = symmetric_arm_angle(dq_arms[:, 0], dq_arms[:, 1])
+        if not get_gradients:
+            return q, theta_i
+        dq_dprobot = dq_dpcam @ R.T  # (N, 2, 3)
+        dq_dxy = dq_dprobot[:, :, :2]
+        rot_t = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # R(theta_r)^T
+        dq_dlandmark = dq_dxy @ rot_t
+        dq_dpose = np.empty((n, 2, 3))
+        dq_dpose[:, :, :2] = -dq_dlandmark
+        dq_dpose[:, :, 2] = np.einsum("nij,nj->ni", dq_dxy, np.stack([py, -px], -1))
+        return q, theta_i, dq_dpose, dq_dlandmark
+
+    # ----------------------------------------------------------------------------- image to world
+    def unproject(self, q, theta_i, step_px: float = 0.5) -> CeilingRays:
+        """Turn detections (pixel q (N, 2), image angle theta_i (N,)) into rays in the robot frame.
+
+        The pixel Jacobian comes from central differences of mrcal's exact unprojection over
+        ``step_px`` (truncation error far below detection noise); the arm direction inverts
+        ``symmetric_arm_angle`` through that local linear map.
+        """
+        q = np.atleast_2d(np.asarray(q, float))
+        theta_i = np.atleast_1d(np.asarray(theta_i, float))
+        n = len(q)
+        e = step_px
+        offsets = np.array([[0, 0], [e, 0], [-e, 0], [0, e], [0, -e]], float)
+        pts = q[:, None, :] + offsets[None]
+        v_cam = mrcal.unproject(pts.reshape(-1, 2), self.lensmodel, self.intrinsics)
+        v_robot = (v_cam @ self.R_robot_cam.T).reshape(n, 5, 3)
+        a_all = v_robot[..., :2] / v_robot[..., 2:3]  # (N, 5, 2): ceiling point per metre of depth
+        a = a_all[:, 0]
+        da_dq = np.stack([(a_all[:, 1] - a_all[:, 2]) / (2 * e),
+                          (a_all[:, 3] - a_all[:, 4]) / (2 * e)], -1)
+        phi = arm_angle_from_image(theta_i, np.linalg.inv(da_dq))
+        return CeilingRays(a=a, phi=phi, da_dq=da_dq)
+
+    def ceiling_points(self, rays: CeilingRays, depth=None) -> np.ndarray:
+        """(N, 2) robot-frame points of the cross centres at the given depth (default h_m)."""
+        depth = self.h_m if depth is None else np.asarray(depth, float)
+        return np.array([self.mount.x, self.mount.y]) + np.asarray(depth)[..., None] * rays.a
+
+    def in_image(self, q, margin: float = 0.0) -> np.ndarray:
+        """(N,) True where pixels q (N, 2) are inside the image by at least ``margin`` pixels."""
+        w, h = self.image_size
+        q = np.asarray(q, float)
+        return ((q[:, 0] >= margin) & (q[:, 0] <= w - 1 - margin)
+                & (q[:, 1] >= margin) & (q[:, 1] <= h - 1 - margin))
