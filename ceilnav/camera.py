@@ -83,23 +83,23 @@ def symmetric_arm_angle(d1, d2):
 def arm_angle_from_image(theta_i, dq_da, iterations: int = 3):
     """Invert ``symmetric_arm_angle``: the robot-frame arm angle phi (N,) in [0, pi/2).
 
-    theta_i: (N,) image angles; dq_da: (N, 2, 2) local linear map from robot-plane directions to
-    image directions. Newton's method on the scalar map phi -> theta_i(phi), started from the
-    direction that a single arm at theta_i maps back to.
+    theta_i: (N,) image angles; dq_da: (N, 2, 2) local linear map A from robot-plane directions
+    to image directions. Newton's method on the scalar map phi -> theta_i(phi), started from the
+    direction that a single arm at theta_i maps back to. With d1 = A u(phi), d2 = A u(phi + pi/2)
+    the arms' image angles move at d alpha_1/d phi = (d1 x d2)/|d1|^2 and
+    d alpha_2/d phi = (d1 x d2)/|d2|^2; their mean is the slope.
     """
-    b = np.linalg.inv(dq_da)
-    phi = np.arctan2(b[:, 1, 0] * np.cos(theta_i) + b[:, 1, 1] * np.sin(theta_i),
-                     b[:, 0, 0] * np.cos(theta_i) + b[:, 0, 1] * np.sin(theta_i))
-
-    def image_angle(p):
-        d1 = np.einsum("nij,nj->ni", dq_da, np.stack([np.cos(p), np.sin(p)], -1))
-        d2 = np.einsum("nij,nj->ni", dq_da, np.stack([-np.sin(p), np.cos(p)], -1))
-        return symmetric_arm_angle(d1, d2)
-
-    h = 1e-4
+    a00, a01, a10, a11 = dq_da[:, 0, 0], dq_da[:, 0, 1], dq_da[:, 1, 0], dq_da[:, 1, 1]
+    c, s = np.cos(theta_i), np.sin(theta_i)
+    phi = np.arctan2(-a10 * c + a00 * s, a11 * c - a01 * s)  # A^-1 (c, s), modulo pi
     for _ in range(iterations):
-        r = quarter_diff(image_angle(phi), theta_i)
-        slope = quarter_diff(image_angle(phi + h), image_angle(phi - h)) / (2 * h)
+        c, s = np.cos(phi), np.sin(phi)
+        d1x, d1y = a00 * c + a01 * s, a10 * c + a11 * s
+        d2x, d2y = -a00 * s + a01 * c, -a10 * s + a11 * c
+        cross = d1x * d2y - d1y * d2x
+        slope = 0.5 * cross * (1 / (d1x * d1x + d1y * d1y) + 1 / (d2x * d2x + d2y * d2y))
+        r = quarter_diff(symmetric_arm_angle(np.stack([d1x, d1y], -1),
+                                             np.stack([d2x, d2y], -1)), theta_i)
         phi = phi - r / slope
     return wrap_quarter(phi)
 

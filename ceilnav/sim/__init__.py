@@ -1,0 +1,1 @@
+"""Simulator: ceiling scenes, rendered camera frames, trajectories, odometry and detections."""
