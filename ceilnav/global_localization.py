@@ -103,6 +103,12 @@ class GlobalLocalizer:
         self._pair_levels = self.level_of[self.index.pairs] if len(self.index) else None
         self.gate = chi2.ppf(1 - config.gate_p, 3)
 
+    def crosses_near(self, xy, radius: float) -> np.ndarray:
+        """Indices of map crosses within ``radius`` of the point xy (2,), all heights."""
+        out = [self.level_members[k][self.level_trees[k].query_ball_point(xy, radius)]
+               for k in range(len(self.levels))]
+        return np.concatenate(out).astype(int) if out else np.zeros(0, int)
+
     # ------------------------------------------------------------------------------------------
     def localize(self, rays: CeilingRays, sigma_px=0.3, sigma_theta=np.radians(0.5)) -> GlobalResult:
         """Ranked pose hypotheses for detections ``rays`` (from Camera.unproject)."""

@@ -19,9 +19,11 @@ Per frame:
    the nearest map cross and accepted when its innovation passes a chi-square gate (position and
    the angle residual modulo pi/2); one detection per map cross.
 3. Update: iterated EKF (Gauss-Newton on prior plus matched crosses); the hypothesis's log-weight
-   gains the joint innovation log-likelihood and loses ``unmatched_penalty`` per detection that it
-   cannot explain (half the gate's chi-square: an unexplained detection costs as much as a
-   detection at the edge of the gate).
+   gains the joint innovation log-likelihood and loses half the gate's chi-square per detection
+   that it cannot explain (as much as a detection at the edge of the gate). While there are
+   rivals, each also pays ``log(1 - p_detect)`` per cross it expects in clear view that no
+   detection matched: negative information, which is what tells the quarter-turn hypotheses of a
+   single cross apart in a sparse bay.
 4. Manage: hypotheses that fall ``prune_log_ratio`` behind the best are dropped, duplicates merged.
    When the best hypothesis fails to explain two or more detections, or there is none, global
    localization runs (a kidnapped robot?). Its hypotheses replace the bank at once when it is
@@ -44,7 +46,8 @@ from ceilnav import se2
 from ceilnav.angles import quarter_diff, wrap_pi
 from ceilnav.camera import Camera
 from ceilnav.factors import cross_residual
-from ceilnav.global_localization import GlobalLocalizationConfig, GlobalLocalizer
+from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
+                                         footprint_diameter)
 from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise, predict
 
@@ -66,6 +69,8 @@ class LocalizerConfig:
     prune_log_ratio: float = np.log(1e6)
     ambiguity_log_ratio: float = np.log(100.0)
     kidnap_frames: int = 3
+    p_detect: float = 0.9  # probability that a cross well inside the image is detected
+    expected_margin_px: float = 40.0  # a cross this far inside the image is expected to be seen
     lost_sigma_xy: float = 0.5
     global_config: GlobalLocalizationConfig = GlobalLocalizationConfig()
 
@@ -135,6 +140,7 @@ class Localizer:
         self._has_map_cov = bool(np.any(cov))
         self.gate = chi2.ppf(1 - config.gate_p, 3)
         self._unmatched_penalty = 0.5 * self.gate
+        self._reach = footprint_diameter(camera, float(self.depth.max()))
         self.tracks: list[Track] = []
         self._last_odom = None
 
@@ -192,11 +198,23 @@ class Localizer:
     def _update_all(self, obs_levels) -> int:
         """Update every track; returns the number of detections the best track matched."""
         best_matched, best_lw = 0, -np.inf
+        rivals = len(self.tracks) > 1
         for tr in self.tracks:
-            n_match, n_det = self._update(tr, obs_levels)
+            n_match, _, matched = self._update(tr, obs_levels)
+            if rivals:  # negative information: crosses this hypothesis expects but nobody saw
+                n_missing = len(np.setdiff1d(self._expected(tr.pose), matched))
+                tr.log_w += n_missing * np.log(1.0 - self.config.p_detect)
             if tr.log_w > best_lw:
                 best_lw, best_matched = tr.log_w, n_match
         return best_matched
+
+    def _expected(self, pose) -> np.ndarray:
+        """Map crosses that should be in clear view from pose."""
+        near = self.global_localizer.crosses_near(pose[:2], self._reach)
+        if len(near) == 0:
+            return near
+        q, _ = self.camera.project(pose[None], self.xyt[near], self.depth[near])
+        return near[self.camera.in_image(q, self.config.expected_margin_px)]
 
     def _associate(self, tr: Track, obs_levels):
         """Nearest-cross association at the predicted pose, gated by the innovation.
@@ -248,7 +266,7 @@ class Localizer:
         tr.log_w -= self._unmatched_penalty * n_unmatched
         tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 else 0
         if len(rows) == 0:
-            return 0, k
+            return 0, k, rows
         j, r, J, R, p = assign[rows], r[rows], J[rows], R[rows], p[rows]
         phi = obs_levels[0].phi[rows]
         W = np.linalg.inv(R)
@@ -277,7 +295,7 @@ class Localizer:
             x = x - step
         x[2] = wrap_pi(x[2])
         tr.pose, tr.cov = x, np.linalg.inv(H)
-        return len(rows), k
+        return len(rows), k, j
 
     def _adopt(self, res):
         """Replace the hypotheses by global localization's, weighted by their probabilities."""

@@ -55,8 +55,8 @@ class OdometryNoise:
     """alpha = (a1 rot/rot, a2 rot/trans [rad^2/m^2], a3 trans/trans, a4 trans/rot [m^2/rad^2])."""
 
     alpha: tuple[float, float, float, float] = (0.002, 0.0005, 0.0004, 0.0001)
-    floor_xy: float = 1e-8  # m^2 per step
-    floor_theta: float = 1e-9  # rad^2 per step
+    floor_xy: float = 1e-10  # m^2 per step (10 micrometres): keeps Q full rank
+    floor_theta: float = 1e-12  # rad^2 per step
 
     def variances(self, rot1, trans, rot2):
         a1, a2, a3, a4 = self.alpha
