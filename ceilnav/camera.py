@@ -75,19 +75,25 @@ def symmetric_arm_angle(d1, d2):
     ``theta_i = arg(exp(4i alpha_1) + exp(4i alpha_2)) / 4`` in [0, pi/2). For a conformal image
     it is exactly either arm's angle modulo pi/2.
     """
-    a1 = 4 * np.arctan2(d1[..., 1], d1[..., 0])
-    a2 = 4 * np.arctan2(d2[..., 1], d2[..., 0])
-    return wrap_quarter(np.arctan2(np.sin(a1) + np.sin(a2), np.cos(a1) + np.cos(a2)) / 4)
+    return _symmetric_angle(d1[..., 0], d1[..., 1], d2[..., 0], d2[..., 1])
 
 
-def arm_angle_from_image(theta_i, dq_da, iterations: int = 3):
+def _symmetric_angle(d1x, d1y, d2x, d2y):
+    z1 = (d1x + 1j * d1y) ** 2
+    z2 = (d2x + 1j * d2y) ** 2
+    w = z1 * z1 / (z1 * z1.conj()) + z2 * z2 / (z2 * z2.conj())  # exp(4i alpha_1) + exp(4i alpha_2)
+    return wrap_quarter(np.angle(w) / 4)
+
+
+def arm_angle_from_image(theta_i, dq_da, iterations: int = 4, tol: float = 1e-12):
     """Invert ``symmetric_arm_angle``: the robot-frame arm angle phi (N,) in [0, pi/2).
 
     theta_i: (N,) image angles; dq_da: (N, 2, 2) local linear map A from robot-plane directions
     to image directions. Newton's method on the scalar map phi -> theta_i(phi), started from the
-    direction that a single arm at theta_i maps back to. With d1 = A u(phi), d2 = A u(phi + pi/2)
-    the arms' image angles move at d alpha_1/d phi = (d1 x d2)/|d1|^2 and
-    d alpha_2/d phi = (d1 x d2)/|d2|^2; their mean is the slope.
+    direction that a single arm at theta_i maps back to (exact for a conformal image). With
+    d1 = A u(phi), d2 = A u(phi + pi/2) the arms' image angles move at
+    d alpha_1/d phi = (d1 x d2)/|d1|^2 and d alpha_2/d phi = (d1 x d2)/|d2|^2; their mean is the
+    slope.
     """
     a00, a01, a10, a11 = dq_da[:, 0, 0], dq_da[:, 0, 1], dq_da[:, 1, 0], dq_da[:, 1, 1]
     c, s = np.cos(theta_i), np.sin(theta_i)
@@ -95,11 +101,12 @@ def arm_angle_from_image(theta_i, dq_da, iterations: int = 3):
     for _ in range(iterations):
         c, s = np.cos(phi), np.sin(phi)
         d1x, d1y = a00 * c + a01 * s, a10 * c + a11 * s
-        d2x, d2y = -a00 * s + a01 * c, -a10 * s + a11 * c
+        d2x, d2y = a01 * c - a00 * s, a11 * c - a10 * s
+        r = quarter_diff(_symmetric_angle(d1x, d1y, d2x, d2y), theta_i)
+        if np.abs(r).max() < tol:
+            break
         cross = d1x * d2y - d1y * d2x
         slope = 0.5 * cross * (1 / (d1x * d1x + d1y * d1y) + 1 / (d2x * d2x + d2y * d2y))
-        r = quarter_diff(symmetric_arm_angle(np.stack([d1x, d1y], -1),
-                                             np.stack([d2x, d2y], -1)), theta_i)
         phi = phi - r / slope
     return wrap_quarter(phi)
 
@@ -245,9 +252,15 @@ class Camera:
         v_robot = (v_cam @ self.R_robot_cam.T).reshape(n, 5, 3)
         a_all = v_robot[..., :2] / v_robot[..., 2:3]  # (N, 5, 2): ceiling point per metre of depth
         a = a_all[:, 0]
-        da_dq = np.stack([(a_all[:, 1] - a_all[:, 2]) / (2 * e),
-                          (a_all[:, 3] - a_all[:, 4]) / (2 * e)], -1)
-        phi = arm_angle_from_image(theta_i, np.linalg.inv(da_dq))
+        da_dq = np.empty((n, 2, 2))
+        da_dq[:, :, 0] = (a_all[:, 1] - a_all[:, 2]) / (2 * e)
+        da_dq[:, :, 1] = (a_all[:, 3] - a_all[:, 4]) / (2 * e)
+        # dq/da = (da/dq)^-1, written out for 2x2
+        det = da_dq[:, 0, 0] * da_dq[:, 1, 1] - da_dq[:, 0, 1] * da_dq[:, 1, 0]
+        dq_da = np.empty((n, 2, 2))
+        dq_da[:, 0, 0], dq_da[:, 1, 1] = da_dq[:, 1, 1] / det, da_dq[:, 0, 0] / det
+        dq_da[:, 0, 1], dq_da[:, 1, 0] = -da_dq[:, 0, 1] / det, -da_dq[:, 1, 0] / det
+        phi = arm_angle_from_image(theta_i, dq_da)
         return CeilingRays(a=a, phi=phi, da_dq=da_dq)
 
     def ceiling_points(self, rays: CeilingRays, depth=None) -> np.ndarray:

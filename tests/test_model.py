@@ -182,3 +182,12 @@ def test_depth_of_uses_heights_when_the_camera_height_is_known():
     assert np.allclose(cam.depth_of([np.nan, 3.0, 2.5]), [2.6, 2.6, 2.1])
     with pytest.raises(ValueError):
         Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.6).depth_of([3.0])
+
+
+@pytest.mark.parametrize("mirrored, v, theta_deg", [(False, 216.0, 10.0), (True, 264.0, 80.0)])
+def test_the_worked_example_of_docs_conventions(mirrored, v, theta_deg):
+    cam = Camera.pinhole(600.0, 320.0, 240.0, (640, 480), mirrored=mirrored,
+                         mount=Mount(0.10, 0.0, np.pi / 2), h_m=2.5)
+    q, th = cam.project(np.array([[2.0, 1.0, np.pi / 2]]), np.array([[1.5, 1.2, np.radians(10)]]))
+    assert np.allclose(q, [[440.0, v]], atol=1e-9)
+    assert np.isclose(np.degrees(th[0]), theta_deg, atol=1e-9)

@@ -1,0 +1,152 @@
+"""Benchmark: global localization against growing maps, and the tracking step.
+
+Run: uv run python benchmarks/bench_localize.py [--quick] [--json out.json]
+
+Global localization: kidnapped-robot queries with 3 detections against random maps of 100 to
+100,000 crosses (density 0.8 per square metre). Tracking: Localizer.step with 5 detections per
+frame along a drive, after the first frame. Baselines measured in the same run:
+- global localization: a brute-force matcher that tries every ordered map pair within the
+  camera's footprint for one detection pair (what the pair index avoids), on the maps where it
+  finishes in reasonable time;
+- tracking: the cost of the camera's unprojection of the same detections alone (mrcal), the
+  floor below which no step can go.
+Single-threaded BLAS for stable timings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from ceilnav.angles import quarter_diff, wrap_pi  # noqa: E402
+from ceilnav.camera import Camera, Mount  # noqa: E402
+from ceilnav.global_localization import GlobalLocalizer, footprint_diameter  # noqa: E402
+from ceilnav.localizer import Localizer, LocalizerConfig  # noqa: E402
+from ceilnav.sim.detections import simulate_detections  # noqa: E402
+from ceilnav.sim.world import map_for_area  # noqa: E402
+
+CAM = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
+             (640, 480), mount=Mount(0.1, 0.0, 0.3), h_m=2.5)
+SIGMA_PX, SIGMA_TH = 0.3, np.radians(0.3)
+
+
+def views(rng, xyt, n, n_det):
+    out = []
+    while len(out) < n:
+        j = rng.integers(len(xyt))
+        pose = np.r_[xyt[j, :2] + rng.uniform(-0.5, 0.5, 2), rng.uniform(-np.pi, np.pi)]
+        det = simulate_detections(CAM, pose[None], xyt, rng, sigma_px=SIGMA_PX,
+                                  sigma_theta=SIGMA_TH)
+        if len(det.uv) >= n_det:
+            sel = rng.choice(len(det.uv), n_det, replace=False)
+            out.append((pose, det.uv[sel], det.theta[sel]))
+    return out
+
+
+def brute_force_pairs(xyt, max_dist, d, dth, tol_d, tol_t):
+    """The baseline: scan every ordered pair within max_dist (what an index avoids)."""
+    hits = 0
+    for i in range(len(xyt)):
+        dxy = xyt[:, :2] - xyt[i, :2]
+        dist = np.hypot(dxy[:, 0], dxy[:, 1])
+        ok = (dist > 0) & (dist <= max_dist) & (np.abs(dist - d) <= tol_d)
+        ok &= np.abs(quarter_diff(xyt[:, 2] - xyt[i, 2], dth)) <= tol_t
+        hits += int(ok.sum())
+    return hits
+
+
+def bench_global(sizes, n_queries, rng):
+    rows = []
+    for n in sizes:
+        xyt = map_for_area(rng, n, density=0.8)
+        t0 = time.perf_counter()
+        gl = GlobalLocalizer(xyt, CAM)
+        build = time.perf_counter() - t0
+        times, correct = [], 0
+        for pose, uv, th in views(rng, xyt, n_queries, 3):
+            t0 = time.perf_counter()
+            res = gl.localize(CAM.unproject(uv, th), SIGMA_PX, SIGMA_TH)
+            times.append(time.perf_counter() - t0)
+            correct += bool(res.status == "ok" and np.hypot(*(res.best.pose[:2] - pose[:2])) < 0.005)
+        brute = None
+        if n <= 10000:
+            max_dist = footprint_diameter(CAM, 2.5)
+            t0 = time.perf_counter()
+            for _ in range(3):
+                brute_force_pairs(xyt, max_dist, 1.0, 0.3, 0.01, 0.01)
+            brute = (time.perf_counter() - t0) / 3
+        rows.append(dict(map=n, pairs=len(gl.index), build_s=build,
+                         median_ms=1e3 * float(np.median(times)),
+                         p90_ms=1e3 * float(np.percentile(times, 90)),
+                         correct=f"{correct}/{len(times)}",
+                         brute_one_pair_ms=None if brute is None else 1e3 * brute))
+    return rows
+
+
+def bench_tracking(n_frames, rng):
+    xyt = map_for_area(rng, 2000, density=1.2)
+    # a straight drive; at each frame keep exactly 5 detections
+    start = xyt[0, :2]
+    truth = np.c_[start[0] + 0.05 * np.arange(n_frames) % 20, np.full(n_frames, start[1]),
+                  np.full(n_frames, 0.2)]
+    frames = []
+    for pose in truth:
+        det = simulate_detections(CAM, pose[None], xyt, rng, sigma_px=SIGMA_PX,
+                                  sigma_theta=SIGMA_TH)
+        frames.append((det.uv[:5], det.theta[:5]))
+    loc = Localizer(xyt, CAM, config=LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH))
+    loc.reset(truth[0], np.diag([1e-4, 1e-4, 1e-4]))
+    step_t, floor_t, n5, errs = [], [], 0, []
+    for i, (pose, (uv, th)) in enumerate(zip(truth, frames)):
+        t0 = time.perf_counter()
+        out = loc.step(0.1 * i, pose, uv, th)
+        step_t.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        CAM.unproject(uv, th)
+        floor_t.append(time.perf_counter() - t0)
+        n5 += len(uv) == 5
+        if out.pose is not None:
+            e = out.pose - pose
+            errs.append(np.hypot(e[0], e[1]))
+    return dict(frames=n_frames, frames_with_5=n5, median_us=1e6 * float(np.median(step_t[1:])),
+                p90_us=1e6 * float(np.percentile(step_t[1:], 90)),
+                unproject_only_median_us=1e6 * float(np.median(floor_t[1:])),
+                ratio_to_unproject=float(np.median(step_t[1:]) / np.median(floor_t[1:])),
+                max_err_mm=1e3 * float(np.max(errs)))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer queries and sizes")
+    ap.add_argument("--json", help="write the results here")
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    sizes = [100, 1000, 10000] if args.quick else [100, 1000, 10000, 100000]
+    g = bench_global(sizes, 20 if args.quick else 100, rng)
+    tr = bench_tracking(300 if args.quick else 2000, rng)
+    print("| map crosses | indexed pairs | build (s) | median (ms) | p90 (ms) | correct | "
+          "brute force, one pair (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for r in g:
+        bf = "-" if r["brute_one_pair_ms"] is None else f"{r['brute_one_pair_ms']:.1f}"
+        print(f"| {r['map']} | {r['pairs']} | {r['build_s']:.2f} | {r['median_ms']:.2f} | "
+              f"{r['p90_ms']:.2f} | {r['correct']} | {bf} |")
+    print()
+    print(f"tracking step, 5 detections: median {tr['median_us']:.0f} us, p90 {tr['p90_us']:.0f} us;"
+          f" unprojection alone {tr['unproject_only_median_us']:.0f} us "
+          f"(step / unprojection = {tr['ratio_to_unproject']:.1f}); "
+          f"max error {tr['max_err_mm']:.2f} mm over {tr['frames']} frames")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(dict(global_localization=g, tracking=tr), f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,232 @@
+"""Sub-pixel cross centres from the arm edges, and the checks that a candidate is a cross.
+
+For every candidate (centre c, arm angle phi, width W, length L, raw pixels), all at once:
+
+1. Side-edge profiles: along each of the 4 arms (direction d_k = phi + k pi/2) at T positions
+   between the inner corner and the tip (kept clear of both by a margin), a profile across each
+   side, from the arm's midline outward past the expected edge, sampled every <= 0.5 px (bilinear).
+   The edge point is the 50 % crossing between the inner level (first samples) and the outer level
+   (last samples), linearly interpolated: unbiased for any symmetric blur.
+2. The edge points go to the fit space (fitspace.py) and are grouped into the two bars' four side
+   lines. A bar is fitted as two parallel lines with a common normal n (smallest eigenvector of the
+   pooled scatter about each line's mean): offsets c+ and c-, midline (c+ + c-)/2, width c+ - c-.
+   Points further than max(3 sigma_MAD, 0.15) from their line are dropped and the fit redone (a cable
+   across an arm, a light next to a tip). The centre is the intersection of the two midlines; the
+   angle is the circular mean of 4 alpha of the two bars, mapped back to a raw image direction.
+3. Tips: a profile along each arm's midline outward gives the half-length (50 % crossing).
+
+A candidate is a cross when: enough side profiles give inlier edges, the fit residual is small, the
+two bars are perpendicular and equally wide, at least 3 tips agree on the length, width and
+length are in the configured ranges, and all four tips are inside the image.
+
+sigma_px: per-axis standard deviation of the centre from the residuals,
+``var(midline) = s^2 / 4 (1/n+ + 1/n-)`` per bar, averaged over the two bars, in raw pixels, with
+a floor of 0.005 px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import warnings
+
+import cv2
+import numpy as np
+
+from ceilnav.angles import quarter_diff, wrap_quarter
+from ceilnav.detect.candidates import Candidates
+from ceilnav.detect.config import DetectorConfig
+from ceilnav.detect.fitspace import FitSpace
+
+QUARTER = np.pi / 2
+
+
+@dataclass
+class Refined:
+    """uv (K, 2), theta (K,), sigma_px (K,), score (K,), width (K,), length (K,), ok (K,) bool."""
+
+    uv: np.ndarray
+    theta: np.ndarray
+    sigma_px: np.ndarray
+    score: np.ndarray
+    width: np.ndarray
+    length: np.ndarray
+    ok: np.ndarray
+
+
+def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Bilinear samples of img at points (..., 2) (x, y), as float."""
+    shp = pts.shape[:-1]
+    p = pts.reshape(-1, 2).astype(np.float32)
+    n = len(p)
+    cols = 4096
+    rows = max(1, -(-n // cols))
+    buf = np.full((rows * cols, 2), -10.0, np.float32)
+    buf[:n] = np.nan_to_num(p, nan=-10.0)
+    buf = buf.reshape(rows, cols, 2)
+    out = cv2.remap(img, buf[..., 0], buf[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return out.reshape(-1)[:n].reshape(shp).astype(np.float32)
+
+
+def _first_crossing(f: np.ndarray, thr: np.ndarray):
+    """Index (float) of the first fall of f (..., S) below thr (...,), and whether there is one."""
+    below = f < thr[..., None]
+    i = np.argmax(below, -1)
+    found = below.any(-1) & (i > 0)
+    i = np.maximum(i, 1)
+    f1 = np.take_along_axis(f, (i - 1)[..., None], -1)[..., 0]
+    f2 = np.take_along_axis(f, i[..., None], -1)[..., 0]
+    den = np.where(np.abs(f1 - f2) < 1e-6, 1e-6, f1 - f2)
+    frac = np.clip((f1 - thr) / den, 0, 1)
+    return i - 1 + frac, found
+
+
+def _in_image(pts, shape, margin=0.0):
+    h, w = shape
+    return ((pts[..., 0] >= margin) & (pts[..., 0] <= w - 1 - margin)
+            & (pts[..., 1] >= margin) & (pts[..., 1] <= h - 1 - margin))
+
+
+def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfig,
+           space: FitSpace) -> Refined:
+    """Refine and verify candidates on a uint8 image; sign +1 for bright markers, -1 for dark."""
+    if len(cand) == 0:
+        z = np.zeros(0)
+        return Refined(np.zeros((0, 2)), z, z, z, z, z, np.zeros(0, bool))
+    c = cand.centre.astype(float).copy()
+    phi = cand.phi.astype(float).copy()
+    W = np.clip(cand.width.astype(float), *config.width_px)
+    L = np.clip(cand.length.astype(float), *config.arm_length_px)
+    T = config.profiles_per_side
+    res = None
+    for _ in range(max(1, config.iterations)):
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore", RuntimeWarning)
+            res = _pass(img, sign, c, phi, W, L, T, config, space)
+        c, phi = res.uv, res.theta
+        W = np.where(np.isfinite(res.width), res.width, W).clip(*config.width_px)
+        L = np.where(np.isfinite(res.length), res.length, L).clip(W * 1.5, None)
+    return res
+
+
+def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -> Refined:
+    K = len(c)
+    ang = phi[:, None] + QUARTER * np.arange(4)[None]  # (K, 4)
+    D = np.stack([np.cos(ang), np.sin(ang)], -1)  # (K, 4, 2) arm directions
+    N = np.stack([-D[..., 1], D[..., 0]], -1)  # (K, 4, 2) normals (+ side)
+    sides = np.array([1.0, -1.0])
+    m = 1.5 + 0.15 * W  # (K,) margin from inner corner and tip
+    t0, t1 = W / 2 + m, np.maximum(L / 2 - m, W / 2 + m + 1.0)
+    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0, 1, T)[None]  # (K, T)
+    s_len = 0.9 * W + 2.5  # from 0.5 px outside the midline to 0.4 W + 2 px outside the edge
+    S = int(np.ceil(s_len.max() / 0.4)) + 1
+    u = np.linspace(0, 1, S)
+    s = (-0.5 * W + 0.5)[:, None] + s_len[:, None] * u[None]  # (K, S) offset from expected edge
+    # points (K, 4 arms, 2 sides, T, S, 2)
+    base = (c[:, None, None, None, :] + t[:, None, None, :, None] * D[:, :, None, None, :]
+            + (sides[None, None, :, None, None] * (W / 2)[:, None, None, None, None])
+            * N[:, :, None, None, :])
+    out_dir = sides[None, None, :, None] * N[:, :, None, :]  # (K, 4, 2, 2) outward normal
+    pts = base[:, :, :, :, None, :] + s[:, None, None, None, :, None] * out_dir[:, :, :, None, None, :]
+    f = sign * _sample(img, pts)  # (K, 4, 2, T, S): marker high
+    inner, outer = f[..., :3].mean(-1), f[..., -3:].mean(-1)
+    amp = inner - outer
+    idx, found = _first_crossing(f, 0.5 * (inner + outer))
+    valid = found & (amp >= config.min_contrast) & _in_image(pts[..., 0, :], img.shape) \
+        & _in_image(pts[..., -1, :], img.shape)
+    step = (s_len / (S - 1))[:, None, None, None]
+    s_edge = s[:, 0][:, None, None, None] + idx * step  # (K, 4, 2, T)
+    E = base + s_edge[..., None] * out_dir[:, :, :, None, :]  # (K, 4, 2, T, 2) raw edge points
+    X = space.to_fit(E.reshape(-1, 2)).reshape(E.shape)
+    # group into bars b (arms b, b+2) and lines + / -
+    G = np.empty((K, 2, 2, 2 * T, 2))
+    V = np.empty((K, 2, 2, 2 * T), bool)
+    for b in range(2):
+        G[:, b, 0] = np.concatenate([X[:, b, 0], X[:, b + 2, 1]], 1)
+        G[:, b, 1] = np.concatenate([X[:, b, 1], X[:, b + 2, 0]], 1)
+        V[:, b, 0] = np.concatenate([valid[:, b, 0], valid[:, b + 2, 1]], 1)
+        V[:, b, 1] = np.concatenate([valid[:, b, 1], valid[:, b + 2, 0]], 1)
+    G = np.where(V[..., None], G, 0.0)
+    w = V.astype(float)
+    for it in range(3):
+        cnt = w.sum(-1)  # (K, 2, 2)
+        mean = (w[..., None] * G).sum(-2) / np.maximum(cnt, 1)[..., None]  # (K, 2, 2, 2)
+        dG = (G - mean[..., None, :]) * np.sqrt(w)[..., None]
+        C = np.einsum("kbliu,kbliv->kbuv", dG, dG)  # (K, 2, 2, 2)
+        _, vec = np.linalg.eigh(C + 1e-12 * np.eye(2))
+        n = vec[..., :, 0]  # (K, 2, 2) unit normal per bar
+        off = np.einsum("kbu,kblu->kbl", n, mean)  # (K, 2, 2) line offsets
+        flip = off[..., 0] < off[..., 1]
+        n = np.where(flip[..., None], -n, n)
+        off = np.where(flip[..., None], -off, off)
+        r = np.einsum("kbu,kbliu->kbli", n, G) - off[..., None]
+        if it == 2:
+            break
+        ra = np.where(w > 0, np.abs(r), np.nan)
+        with np.errstate(all="ignore"):
+            mad = 1.4826 * np.nanmedian(ra.reshape(K, -1), 1)
+        thr = np.maximum(3 * np.nan_to_num(mad, nan=1.0), 0.15)
+        w = (V & (np.abs(r) < thr[:, None, None, None])).astype(float)
+    cnt = w.sum(-1)  # (K, 2, 2)
+    mid = off.mean(-1)  # (K, 2)
+    width_fit = off[..., 0] - off[..., 1]  # (K, 2)
+    det = n[:, 0, 0] * n[:, 1, 1] - n[:, 0, 1] * n[:, 1, 0]
+    det = np.where(np.abs(det) < 1e-9, 1e-9, det)
+    xc = np.stack([(mid[:, 0] * n[:, 1, 1] - mid[:, 1] * n[:, 0, 1]) / det,
+                   (n[:, 0, 0] * mid[:, 1] - n[:, 1, 0] * mid[:, 0]) / det], -1)  # (K, 2)
+    alpha = np.arctan2(n[..., 0], -n[..., 1])  # (K, 2) bar directions in fit space
+    perp = np.abs(quarter_diff(alpha[:, 0], alpha[:, 1]))
+    a_mean = np.angle(np.exp(4j * alpha).sum(1)) / 4
+    dirv = np.stack([np.cos(a_mean), np.sin(a_mean)], -1)
+    eps = 2.0
+    raw = space.to_raw(np.concatenate([xc, xc + eps * dirv], 0))
+    uv, uv2 = raw[:K], raw[K:]
+    dd = uv2 - uv
+    theta = wrap_quarter(np.arctan2(dd[:, 1], dd[:, 0]))
+    scale = np.linalg.norm(dd, axis=1) / eps  # raw px per fit unit near the centre
+    resid = np.sqrt((w * r * r).sum((1, 2, 3)) / np.maximum(w.sum((1, 2, 3)), 1)) * scale
+    var_mid = 0.25 * (resid[:, None] / scale[:, None]) ** 2 * (1 / np.maximum(cnt[..., 0], 1)
+                                                              + 1 / np.maximum(cnt[..., 1], 1))
+    sigma = np.sqrt(var_mid.mean(1) / np.maximum(np.abs(det), 0.5)) * scale
+    sigma = np.hypot(sigma, 0.005)
+    width = width_fit.mean(1) * scale
+    # tips along each arm's midline
+    ang2 = theta[:, None] + QUARTER * np.arange(4)[None]
+    D2 = np.stack([np.cos(ang2), np.sin(ang2)], -1)
+    r_max = np.minimum(0.6 * config.arm_length_px[1], 0.6 * width / config.width_ratio[0])
+    r_min = 0.5 * width + 1.0
+    R = int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2
+    rr = r_min[:, None] + (r_max - r_min)[:, None] * np.linspace(0, 1, R)[None]  # (K, R)
+    tp = uv[:, None, None, :] + rr[:, None, :, None] * D2[:, :, None, :]  # (K, 4, R, 2)
+    ft = sign * _sample(img, tp)
+    vin = np.where(valid, inner, np.nan).reshape(K, -1)
+    vout = np.where(valid, outer, np.nan).reshape(K, -1)
+    with np.errstate(all="ignore"):
+        lin, lout = np.nanmedian(vin, 1), np.nanmedian(vout, 1)
+    thr_t = np.nan_to_num(0.5 * (lin + lout), nan=1e9)
+    ti, tfound = _first_crossing(ft, np.broadcast_to(thr_t[:, None], (K, 4)))
+    half = r_min[:, None] + ti * ((r_max - r_min) / (R - 1))[:, None]
+    tfound &= _in_image(uv[:, None, :] + half[..., None] * D2, img.shape)
+    with np.errstate(all="ignore"):
+        hmed = np.nanmedian(np.where(tfound, half, np.nan), 1)
+    hmed = np.nan_to_num(hmed, nan=0.0)
+    agree = tfound & (np.abs(half - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
+    length = 2 * hmed
+    # checks
+    frac = w.sum((1, 2, 3)) / (8 * T)
+    ok = (frac >= config.min_edge_fraction) & (cnt.min((1, 2)) >= 3)
+    ok &= resid <= config.max_residual_px
+    ok &= perp <= np.deg2rad(4.0 if space.camera is not None else 8.0)
+    wr = width_fit[:, 0] / np.where(width_fit[:, 1] == 0, 1e-9, width_fit[:, 1])
+    ok &= (wr > 0.8) & (wr < 1.25)
+    ok &= agree.sum(1) >= 3
+    lo_w, hi_w = config.width_px
+    ok &= (width >= 0.8 * lo_w) & (width <= 1.2 * hi_w)
+    ok &= (length >= config.arm_length_px[0]) & (length <= config.arm_length_px[1])
+    ratio = width / np.maximum(length, 1e-9)
+    ok &= (ratio >= config.width_ratio[0]) & (ratio <= config.width_ratio[1])
+    tips = uv[:, None, :] + (hmed[:, None, None] + config.border_margin_px) * D2
+    ok &= _in_image(tips, img.shape).all(1)
+    ok &= np.isfinite(uv).all(1)
+    score = frac * agree.sum(1) / 4
+    return Refined(uv, theta, sigma, score, width, length, ok)

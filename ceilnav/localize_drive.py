@@ -1,0 +1,88 @@
+"""Localize a whole drive with the runtime localizer: the plain API behind ``localize``.
+
+Example (a robot's own code does the same frame by frame with ``Localizer.step``):
+
+    from ceilnav.formats import read_calib, read_detections, read_drive, read_map
+    poses = localize_drive(read_drive("drive"), read_calib("calib.yaml"), read_map("map.yaml"),
+                           read_detections("det.csv"))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Callable
+
+import numpy as np
+
+from ceilnav.errors import CeilnavError
+from ceilnav.formats import Calibration, Detections, Drive, Map, Poses
+from ceilnav.localizer import Localizer, LocalizerConfig, LocalizerOutput
+
+
+@dataclass
+class DriveLocalization:
+    """Poses per frame plus what the localizer said along the way."""
+
+    poses: Poses
+    outputs: list[LocalizerOutput]
+
+    @property
+    def counts(self) -> dict[str, int]:
+        return {s: self.poses.status.count(s) for s in ("ok", "ambiguous", "lost")}
+
+    @property
+    def relocalizations(self) -> int:
+        return sum(o.event == "relocalized" for o in self.outputs)
+
+
+def make_localizer(calib: Calibration, lmap: Map,
+                   config: LocalizerConfig = LocalizerConfig()) -> Localizer:
+    """The runtime localizer for a calibration and a map (the map's covariances are used)."""
+    if len(lmap) == 0:
+        raise CeilnavError("the map has no crosses: nothing to localize against")
+    cov = lmap.cov if np.any(np.isfinite(lmap.cov)) else None
+    try:
+        return Localizer(lmap.xyt, calib.camera, lmap.z, cov, config)
+    except ValueError as e:  # e.g. crosses with heights but no camera height
+        raise CeilnavError(f"map and calibration do not fit together: {e}") from None
+
+
+def localize_drive(drive: Drive, calib: Calibration, lmap: Map, detections: Detections,
+                   config: LocalizerConfig = LocalizerConfig(),
+                   progress: Callable[[int], None] | None = None) -> DriveLocalization:
+    """Run the localizer over every frame of a drive.
+
+    detections: per-frame crosses (from ``survey detect`` or the detector); a ``sigma_px``
+    column, when present, gives each detection's centre sigma. Odometry, when the drive has it,
+    is interpolated at the frame times. ``progress(n)`` is called after each frame.
+    """
+    rows = detections.group_by_frame(drive.frame_times)
+    odo = drive.odometry_at(drive.frame_times) if drive.odometry is not None else None
+    sigma = detections.extra.get("sigma_px")
+    if sigma is not None:
+        sigma = np.asarray(sigma, float)
+    loc = make_localizer(calib, lmap, config)
+    poses = Poses.lost_like(drive.frame_times)
+    outputs = []
+    for i, t in enumerate(drive.frame_times):
+        r = rows[i]
+        out = loc.step(float(t), None if odo is None else odo[i], detections.uv[r],
+                       detections.theta[r], None if sigma is None else sigma[r])
+        outputs.append(out)
+        poses.status[i] = out.status
+        if out.status != "lost":
+            poses.xyt[i], poses.cov[i] = out.pose, out.cov
+        if progress:
+            progress(1)
+    return DriveLocalization(poses, outputs)
+
+
+def with_detection_noise(config: LocalizerConfig, sigma_px: float | None,
+                         sigma_theta: float | None) -> LocalizerConfig:
+    """A copy of config with the detection noise replaced where given."""
+    kw = {}
+    if sigma_px is not None:
+        kw["sigma_px"] = sigma_px
+    if sigma_theta is not None:
+        kw["sigma_theta"] = sigma_theta
+    return replace(config, **kw)

@@ -1,0 +1,77 @@
+"""`localize`: run the runtime localizer over a drive, with a map and a calibration."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from ceilnav.errors import CeilnavError
+from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
+from ceilnav.formats.atomic import check_writable
+from ceilnav.localize_drive import localize_drive, with_detection_noise
+from ceilnav.localizer_config import config_to_dict, read_localizer_config
+from cli.common import force_option, user_errors
+
+
+@click.command(help="Localize every frame of a drive against a map of identical crosses, with "
+                    "the same localizer the robot runs. Writes poses.csv (t, x, y, theta, "
+                    "status, covariance).")
+@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=False,
+              help="Drive folder (frames.csv, optional odometry.csv, images).")
+@click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
+@click.option("--map", "map_path", type=click.Path(path_type=Path), help="map.yaml")
+@click.option("--detections", "det_path", type=click.Path(path_type=Path),
+              help="Detections CSV (t,u,v,theta); without it the detector runs on the images.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), help="poses.csv to write.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="Localizer settings (sample_configs/localizer.yaml).")
+@click.option("--sigma-px", type=float, help="Detection centre sigma in pixels (overrides config).")
+@click.option("--print-config", is_flag=True, help="Print the effective settings and exit.")
+@force_option
+@click.version_option(package_name="ceilnav")
+@user_errors
+def main(drive_dir, calib_path, map_path, det_path, output, config_path, sigma_px, print_config,
+         force):
+    config = read_localizer_config(config_path) if config_path else None
+    from ceilnav.localizer import LocalizerConfig
+    config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
+    if print_config:
+        click.echo(yaml.safe_dump(config_to_dict(config), sort_keys=False), nl=False)
+        return
+    missing = [n for n, v in (("--drive", drive_dir), ("--calib", calib_path),
+                              ("--map", map_path), ("-o", output)) if v is None]
+    if missing:
+        raise click.UsageError(f"missing {', '.join(missing)}")
+    check_writable(output, force)  # fail before the work, not after
+    drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
+    if det_path is None:
+        detections = detect_drive(drive, calib)
+    else:
+        detections = read_detections(det_path)
+    with tqdm(total=len(drive), desc="localize", unit="frame", disable=None) as bar:
+        result = localize_drive(drive, calib, lmap, detections, config, bar.update)
+    write_poses(output, result.poses, force=force)
+    c = result.counts
+    ok = result.poses.status.count("ok")
+    sig = np.sqrt(result.poses.cov[:, 0, 0] + result.poses.cov[:, 1, 1])
+    med = np.nanmedian(sig) if ok else float("nan")
+    click.echo(f"{len(drive)} frames: {c['ok']} ok, {c['ambiguous']} ambiguous, {c['lost']} lost; "
+               f"{result.relocalizations} relocalizations; median position sigma "
+               f"{1e3 * med:.2f} mm -> {output}")
+
+
+def detect_drive(drive, calib):
+    """Run the cross detector over the drive's images."""
+    try:
+        from ceilnav.detect.drive import detect_drive as run
+    except ImportError:
+        raise CeilnavError("no --detections given and this install has no cross detector") from None
+    return run(drive, calib)
+
+
+if __name__ == "__main__":
+    main()

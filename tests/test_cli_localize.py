@@ -1,0 +1,82 @@
+"""The `localize` and `survey demo` commands, driven as a user would, through their files."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from ceilnav.formats import read_poses
+from cli.localize_cmd import main as localize_main
+from survey.demo import run_demo
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    res = run_demo(out, seed=1)
+    return out, res
+
+
+def test_demo_localizes_the_kidnapped_drive_to_millimetres(demo):
+    out, res = demo
+    rows = dict(res.rows)
+    assert float(rows["position RMS"].split()[0]) < 1.0  # mm
+    assert float(rows["heading RMS"].split()[0]) < 0.05  # deg
+    assert 2.5 < float(rows["NEES mean (3 = honest)"]) < 3.5
+
+
+def test_localize_command_writes_poses_that_match_the_demo(demo, tmp_path):
+    out, _ = demo
+    args = ["--drive", str(out / "drive"), "--calib", str(out / "calib.yaml"), "--map",
+            str(out / "map.yaml"), "--detections", str(out / "detections.csv"),
+            "--sigma-px", "0.15", "-o", str(tmp_path / "p.csv")]
+    r = CliRunner().invoke(localize_main, args)
+    assert r.exit_code == 0, r.output
+    assert "ok" in r.output
+    mine, theirs = read_poses(tmp_path / "p.csv"), read_poses(out / "poses.csv")
+    ok = np.array(theirs.status) == "ok"
+    assert np.mean(np.array(mine.status)[ok] == "ok") > 0.99
+    # refusing to overwrite without --force, with a one-line error
+    r = CliRunner().invoke(localize_main, args)
+    assert r.exit_code == 2 and "--force" in r.output and "Traceback" not in r.output
+
+
+def test_localize_bad_map_is_one_line_error(demo, tmp_path):
+    out, _ = demo
+    bad = tmp_path / "map.yaml"
+    bad.write_text("format: ceilnav.map\nversion: 7\nlandmarks: []\n")
+    r = CliRunner().invoke(localize_main, ["--drive", str(out / "drive"), "--calib",
+                                           str(out / "calib.yaml"), "--map", str(bad),
+                                           "--detections", str(out / "detections.csv"),
+                                           "-o", str(tmp_path / "p.csv")])
+    assert r.exit_code == 2
+    line = r.output.strip()
+    assert "\n" not in line and "map.yaml" in line and "version" in line
+    assert not (tmp_path / "p.csv").exists()
+
+
+def test_console_scripts_show_help():
+    for mod in ("cli.localize_cmd", "cli.survey_cmd", "cli.calib_cmd"):
+        r = subprocess.run([sys.executable, "-m", mod, "--help"], capture_output=True, text=True)
+        assert r.returncode == 0 and "Usage" in r.stdout
+
+
+def test_print_config_round_trips_through_a_settings_file(tmp_path):
+    r = CliRunner().invoke(localize_main, ["--print-config", "--sigma-px", "0.7"])
+    assert r.exit_code == 0 and "sigma_px: 0.7" in r.output
+    cfg = tmp_path / "loc.yaml"
+    cfg.write_text(r.output)
+    r2 = CliRunner().invoke(localize_main, ["--print-config", "--config", str(cfg)])
+    assert r2.output == r.output
+    cfg.write_text(r.output + "sigma_pz: 3\n")
+    r3 = CliRunner().invoke(localize_main, ["--print-config", "--config", str(cfg)])
+    assert r3.exit_code == 2 and "sigma_pz" in r3.output
+
+
+def test_the_sample_config_loads():
+    from pathlib import Path
+    sample = Path(__file__).parent.parent / "sample_configs" / "localizer.yaml"
+    r = CliRunner().invoke(localize_main, ["--print-config", "--config", str(sample)])
+    assert r.exit_code == 0 and "odometry_alpha" in r.output
