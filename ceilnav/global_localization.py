@@ -10,7 +10,8 @@ found together:
    modulo 2 pi), checked against the arms' heading (modulo pi/2).
 3. Each candidate pose is verified against all detections: a detection that lands on a map cross
    (gated by Mahalanobis distance in position and angle) is an inlier. The score is a robust
-   log-likelihood, ``sum_a -0.5 min(m2_a, gate)``, so outliers cost a bounded amount.
+   log-likelihood: ``-0.5 m2_a`` per inlier, ``-outlier_cost`` per detection no cross explains
+   (false detections are rare, so an unexplained detection costs more than any inlier).
 4. The best distinct candidates are refined by weighted least squares over their inliers
    (``refine_pose``), giving a covariance, and ranked. If another distinct pose scores within
    ``log(ambiguity_ratio)`` of the best, the answer is 'ambiguous' with every such hypothesis.
@@ -47,6 +48,7 @@ class GlobalLocalizationConfig:
     max_detection_pairs: int = 20
     max_hypotheses: int = 8  # distinct hypotheses refined and returned
     gate_p: float = 1e-3  # inlier gate: chi-square tail probability, 3 dof
+    outlier_cost: float = 15.0  # log-likelihood cost of a detection no cross explains
     ambiguity_log_ratio: float = np.log(100.0)
     max_one_cross_candidates: int = 64  # one detection: 4 poses per map cross, if few enough
     merge_xy: float = 0.05  # m: candidates closer than this (and merge_theta) are one
@@ -207,7 +209,7 @@ class GlobalLocalizer:
             better = m2 < best_m2
             best_m2[better], best_idx[better] = m2[better], j_map[better]
         inlier = best_m2 < self.gate
-        scores = -0.5 * np.minimum(best_m2, self.gate).sum(1)
+        scores = np.where(inlier, -0.5 * best_m2, -cfg.outlier_cost).sum(1)
         return scores, np.where(inlier, best_idx, -1), inlier
 
     def _rank(self, cands, scores, obs_by_level) -> GlobalResult:
