@@ -235,31 +235,29 @@ class Camera:
         return q, theta_i, dq_dpose, dq_dlandmark
 
     # ----------------------------------------------------------------------------- image to world
-    def unproject(self, q, theta_i, step_px: float = 0.5) -> CeilingRays:
+    def unproject(self, q, theta_i) -> CeilingRays:
         """Turn detections (pixel q (N, 2), image angle theta_i (N,)) into rays in the robot frame.
 
-        The pixel Jacobian comes from central differences of mrcal's exact unprojection over
-        ``step_px`` (truncation error far below detection noise); the arm direction inverts
-        ``symmetric_arm_angle`` through that local linear map.
+        mrcal unprojects each pixel to a ray; the map a -> q from ceiling points (per metre of
+        depth) to pixels is ``q = lens(R_robot_cam^T [a, 1])``, whose Jacobian ``dq/da`` comes
+        from mrcal's projection gradients; ``da/dq`` is its inverse. The arm angle inverts
+        ``symmetric_arm_angle`` through ``dq/da``.
         """
         q = np.atleast_2d(np.asarray(q, float))
         theta_i = np.atleast_1d(np.asarray(theta_i, float))
         n = len(q)
-        e = step_px
-        offsets = np.array([[0, 0], [e, 0], [-e, 0], [0, e], [0, -e]], float)
-        pts = q[:, None, :] + offsets[None]
-        v_cam = mrcal.unproject(pts.reshape(-1, 2), self.lensmodel, self.intrinsics)
-        v_robot = (v_cam @ self.R_robot_cam.T).reshape(n, 5, 3)
-        a_all = v_robot[..., :2] / v_robot[..., 2:3]  # (N, 5, 2): ceiling point per metre of depth
-        a = a_all[:, 0]
-        da_dq = np.empty((n, 2, 2))
-        da_dq[:, :, 0] = (a_all[:, 1] - a_all[:, 2]) / (2 * e)
-        da_dq[:, :, 1] = (a_all[:, 3] - a_all[:, 4]) / (2 * e)
-        # dq/da = (da/dq)^-1, written out for 2x2
-        det = da_dq[:, 0, 0] * da_dq[:, 1, 1] - da_dq[:, 0, 1] * da_dq[:, 1, 0]
-        dq_da = np.empty((n, 2, 2))
-        dq_da[:, 0, 0], dq_da[:, 1, 1] = da_dq[:, 1, 1] / det, da_dq[:, 0, 0] / det
-        dq_da[:, 0, 1], dq_da[:, 1, 0] = -da_dq[:, 0, 1] / det, -da_dq[:, 1, 0] / det
+        R = self.R_robot_cam
+        v_robot = mrcal.unproject(q, self.lensmodel, self.intrinsics) @ R.T
+        a = v_robot[:, :2] / v_robot[:, 2:3]  # (N, 2) ceiling point per metre of depth
+        a1 = np.ones((n, 3))
+        a1[:, :2] = a
+        p_cam = a1 @ R  # R^T [a, 1]
+        _, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
+        dq_da = dq_dpcam @ R.T[:, :2]  # (N, 2, 2)
+        det = dq_da[:, 0, 0] * dq_da[:, 1, 1] - dq_da[:, 0, 1] * dq_da[:, 1, 0]
+        da_dq = np.empty((n, 2, 2))  # the 2x2 inverse, written out
+        da_dq[:, 0, 0], da_dq[:, 1, 1] = dq_da[:, 1, 1] / det, dq_da[:, 0, 0] / det
+        da_dq[:, 0, 1], da_dq[:, 1, 0] = -dq_da[:, 0, 1] / det, -dq_da[:, 1, 0] / det
         phi = arm_angle_from_image(theta_i, dq_da)
         return CeilingRays(a=a, phi=phi, da_dq=da_dq)
 

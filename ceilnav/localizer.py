@@ -36,20 +36,20 @@ Per frame:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from ceilnav import se2
 from ceilnav.angles import quarter_diff, wrap_pi
 from ceilnav.camera import Camera
 from ceilnav.factors import cross_residual
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
 from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise, predict
+from ceilnav.odometry import OdometryNoise, predict, relative_motion
 
 
 @dataclass(frozen=True)
@@ -183,7 +183,7 @@ class Localizer:
     def _predict(self, odom):
         cfg = self.config
         if odom is not None and self._last_odom is not None:
-            delta = se2.between(self._last_odom, odom)
+            delta = relative_motion(self._last_odom, odom)
             Q = cfg.odometry_noise.covariance(delta)
         else:
             delta = np.zeros(3)
@@ -225,7 +225,8 @@ class Localizer:
         """
         best = None
         for lv, obs in enumerate(obs_levels):
-            w = se2.transform_points(tr.pose, obs.p)
+            c, s = math.cos(tr.pose[2]), math.sin(tr.pose[2])
+            w = obs.p @ np.array([[c, s], [-s, c]]) + tr.pose[:2]  # robot to world
             _, j = self.level_trees[lv].query(w)
             j = self.level_members[lv][j]
             r, J, J_m = cross_residual(tr.pose, self.xyt[j], obs.p, obs.phi,
@@ -246,14 +247,14 @@ class Localizer:
                              for x, y in zip(cand, best))
         m2, j, r, J, R, p = best
         assign = np.where(m2 < self.gate, j, -1)
-        if np.count_nonzero(assign >= 0) > 1:  # one detection per map cross: the best fitting
-            seen = set()
-            for i in np.argsort(m2):
-                if assign[i] >= 0:
-                    if assign[i] in seen:
-                        assign[i] = -1
-                    else:
-                        seen.add(assign[i])
+        matched = assign[assign >= 0]
+        if len(np.unique(matched)) < len(matched):  # one detection per cross: the best fitting
+            order = np.argsort(m2)
+            ranked = assign[order]
+            _, first = np.unique(ranked, return_index=True)
+            dup = np.ones(len(order), bool)
+            dup[first] = False
+            assign[order[dup & (ranked >= 0)]] = -1
         return assign, r, J, R, p
 
     def _update(self, tr: Track, obs_levels):
@@ -269,7 +270,7 @@ class Localizer:
             return 0, k, rows
         j, r, J, R, p = assign[rows], r[rows], J[rows], R[rows], p[rows]
         phi = obs_levels[0].phi[rows]
-        W = np.linalg.inv(R)
+        W, logdet_R = _inverse_and_logdet(R, self._has_map_cov)
         P0 = tr.cov
         P0_inv = np.linalg.inv(P0)
         JtW = np.einsum("nji,njk->nik", J, W)
@@ -279,7 +280,7 @@ class Localizer:
         # innovation log-likelihood N(r; 0, J P0 J^T + R), by the matrix inversion and
         # determinant lemmas, all in 3x3 blocks
         maha = np.einsum("ni,nij,nj->", r, W, r) - g @ step
-        logdet = np.linalg.slogdet(R)[1].sum() + np.linalg.slogdet(H)[1] + np.linalg.slogdet(P0)[1]
+        logdet = logdet_R + math.log(np.linalg.det(H)) + math.log(np.linalg.det(P0))
         tr.log_w += -0.5 * (maha + logdet)
         prior = tr.pose
         x = prior - step
@@ -340,3 +341,19 @@ class Localizer:
         hyps = [(tr.pose.copy(), float(pr)) for tr, pr in zip(self.tracks, probs)]
         return LocalizerOutput(t, status, best.pose.copy(), best.cov.copy(), k, n_matched,
                                len(self.tracks), event, hyps)
+
+
+def _inverse_and_logdet(R, general: bool):
+    """Inverses (N, 3, 3) of measurement covariances and the sum of their log-determinants.
+
+    Without map covariances R is block diagonal, [[cov_p, 0], [0, sigma_phi^2]]: closed form.
+    """
+    if general:
+        return np.linalg.inv(R), float(np.linalg.slogdet(R)[1].sum())
+    a, b, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 1]
+    det2 = a * d - b * b
+    W = np.zeros_like(R)
+    W[:, 0, 0], W[:, 1, 1] = d / det2, a / det2
+    W[:, 0, 1] = W[:, 1, 0] = -b / det2
+    W[:, 2, 2] = 1.0 / R[:, 2, 2]
+    return W, float(np.log(det2 * R[:, 2, 2]).sum())

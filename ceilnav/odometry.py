@@ -28,26 +28,38 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
+import math
 
-from ceilnav.angles import wrap_pi
+import numpy as np
 
 
 def decompose(delta):
     """(rot1, trans, rot2) of a motion delta = (dx, dy, dtheta) in the robot frame."""
     dx, dy, dth = float(delta[0]), float(delta[1]), float(delta[2])
-    trans = float(np.hypot(dx, dy))
+    trans = math.hypot(dx, dy)
     if trans < 1e-9:
-        return 0.0, 0.0, float(wrap_pi(dth))
-    rot1 = float(np.arctan2(dy, dx))
-    if abs(rot1) > np.pi / 2:  # driving backwards
-        rot1, trans = float(wrap_pi(rot1 + np.pi)), -trans
-    return rot1, trans, float(wrap_pi(dth - rot1))
+        return 0.0, 0.0, _wrap(dth)
+    rot1 = math.atan2(dy, dx)
+    if abs(rot1) > math.pi / 2:  # driving backwards
+        rot1, trans = _wrap(rot1 + math.pi), -trans
+    return rot1, trans, _wrap(dth - rot1)
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def relative_motion(odom_prev, odom_now) -> np.ndarray:
+    """The motion delta (3,) between two odometry poses, in the frame of the first (se2.between)."""
+    x0, y0, t0 = float(odom_prev[0]), float(odom_prev[1]), float(odom_prev[2])
+    dx, dy = float(odom_now[0]) - x0, float(odom_now[1]) - y0
+    c, s = math.cos(t0), math.sin(t0)
+    return np.array([c * dx + s * dy, -s * dx + c * dy, _wrap(float(odom_now[2]) - t0)])
 
 
 def compose_motion(rot1, trans, rot2):
     """The motion delta (3,) of (rot1, trans, rot2): inverse of ``decompose``."""
-    return np.array([trans * np.cos(rot1), trans * np.sin(rot1), wrap_pi(rot1 + rot2)])
+    return np.array([trans * math.cos(rot1), trans * math.sin(rot1), _wrap(rot1 + rot2)])
 
 
 @dataclass(frozen=True)
@@ -60,26 +72,30 @@ class OdometryNoise:
 
     def variances(self, rot1, trans, rot2):
         a1, a2, a3, a4 = self.alpha
-        return np.array([a1 * rot1**2 + a2 * trans**2,
-                         a3 * trans**2 + a4 * (rot1**2 + rot2**2),
-                         a1 * rot2**2 + a2 * trans**2])
+        return (a1 * rot1 * rot1 + a2 * trans * trans,
+                a3 * trans * trans + a4 * (rot1 * rot1 + rot2 * rot2),
+                a1 * rot2 * rot2 + a2 * trans * trans)
 
     def covariance(self, delta) -> np.ndarray:
-        """(3, 3) covariance of the motion delta (3,) in the robot frame at its start."""
+        """(3, 3) covariance of the motion delta (3,) in the robot frame at its start.
+
+        Q = J diag(var) J^T with J = d(dx, dy, dtheta)/d(rot1, trans, rot2) =
+        [[-trans sin rot1, cos rot1, 0], [trans cos rot1, sin rot1, 0], [1, 0, 1]].
+        """
         rot1, trans, rot2 = decompose(delta)
-        var = self.variances(rot1, trans, rot2)
-        c, s = np.cos(rot1), np.sin(rot1)
-        J = np.array([[-trans * s, c, 0.0], [trans * c, s, 0.0], [1.0, 0.0, 1.0]])
-        Q = (J * var) @ J.T
-        Q[0, 0] += self.floor_xy
-        Q[1, 1] += self.floor_xy
-        Q[2, 2] += self.floor_theta
-        return Q
+        v1, vt, v2 = self.variances(rot1, trans, rot2)
+        c, s = math.cos(rot1), math.sin(rot1)
+        ts, tc = trans * s, trans * c
+        qxx = ts * ts * v1 + c * c * vt + self.floor_xy
+        qxy = -ts * tc * v1 + c * s * vt
+        qyy = tc * tc * v1 + s * s * vt + self.floor_xy
+        qxt, qyt = -ts * v1, tc * v1
+        return np.array([[qxx, qxy, qxt], [qxy, qyy, qyt], [qxt, qyt, v1 + v2 + self.floor_theta]])
 
     def sample(self, delta, rng) -> np.ndarray:
         """A noisy version of the motion delta, drawn from the model."""
         rot1, trans, rot2 = decompose(delta)
-        sd = np.sqrt(self.variances(rot1, trans, rot2))
+        sd = np.sqrt(np.array(self.variances(rot1, trans, rot2)))
         r1, tr, r2 = np.array([rot1, trans, rot2]) + sd * rng.standard_normal(3)
         return compose_motion(r1, tr, r2)
 
@@ -89,10 +105,10 @@ def predict(pose, cov, delta, Q):
 
     x' = x (+) delta; F = d x'/d x, G = d x'/d delta; P' = F P F^T + G Q G^T.
     """
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    dx, dy = delta[0], delta[1]
-    new = np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy,
-                    wrap_pi(pose[2] + delta[2])])
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    dx, dy = float(delta[0]), float(delta[1])
+    c, s = math.cos(th), math.sin(th)
+    new = np.array([x + c * dx - s * dy, y + s * dx + c * dy, _wrap(th + float(delta[2]))])
     F = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
     G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     return new, F @ cov @ F.T + G @ Q @ G.T

@@ -12,7 +12,10 @@ For every candidate (centre c, arm angle phi, width W, length L, raw pixels), al
    pooled scatter about each line's mean): offsets c+ and c-, midline (c+ + c-)/2, width c+ - c-.
    Points further than max(3 sigma_MAD, 0.15) from their line are dropped and the fit redone (a cable
    across an arm, a light next to a tip). The centre is the intersection of the two midlines; the
-   angle is the circular mean of 4 alpha of the two bars, mapped back to a raw image direction.
+   angle: the circular mean of 4 alpha of the two bars gives the arm directions in fit space,
+   both are mapped to raw image directions (central differences of the back mapping) and combined
+   as the camera model does (``camera.symmetric_arm_angle``: four-fold mean of the two arms' raw
+   image angles; under a lens the two arms are not perpendicular in the raw image).
 3. Tips: a profile along each arm's midline outward gives the half-length (50 % crossing).
 
 A candidate is a cross when: enough side profiles give inlier edges, the fit residual is small, the
@@ -33,7 +36,8 @@ import warnings
 import cv2
 import numpy as np
 
-from ceilnav.angles import quarter_diff, wrap_quarter
+from ceilnav.angles import quarter_diff
+from ceilnav.camera import symmetric_arm_angle
 from ceilnav.detect.candidates import Candidates
 from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.fitspace import FitSpace
@@ -177,13 +181,15 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     alpha = np.arctan2(n[..., 0], -n[..., 1])  # (K, 2) bar directions in fit space
     perp = np.abs(quarter_diff(alpha[:, 0], alpha[:, 1]))
     a_mean = np.angle(np.exp(4j * alpha).sum(1)) / 4
-    dirv = np.stack([np.cos(a_mean), np.sin(a_mean)], -1)
-    eps = 2.0
-    raw = space.to_raw(np.concatenate([xc, xc + eps * dirv], 0))
-    uv, uv2 = raw[:K], raw[K:]
-    dd = uv2 - uv
-    theta = wrap_quarter(np.arctan2(dd[:, 1], dd[:, 0]))
-    scale = np.linalg.norm(dd, axis=1) / eps  # raw px per fit unit near the centre
+    u1 = np.stack([np.cos(a_mean), np.sin(a_mean)], -1)
+    u2 = np.stack([-u1[:, 1], u1[:, 0]], -1)
+    eps = 0.5
+    raw = space.to_raw(np.concatenate([xc, xc + eps * u1, xc - eps * u1, xc + eps * u2,
+                                       xc - eps * u2], 0)).reshape(5, K, 2)
+    uv = raw[0]
+    d1, d2 = (raw[1] - raw[2]) / (2 * eps), (raw[3] - raw[4]) / (2 * eps)  # raw arm directions
+    theta = symmetric_arm_angle(d1, d2)  # the camera model's image angle of a cross
+    scale = np.sqrt(np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]))  # raw px per fit unit
     resid = np.sqrt((w * r * r).sum((1, 2, 3)) / np.maximum(w.sum((1, 2, 3)), 1)) * scale
     var_mid = 0.25 * (resid[:, None] / scale[:, None]) ** 2 * (1 / np.maximum(cnt[..., 0], 1)
                                                               + 1 / np.maximum(cnt[..., 1], 1))

@@ -5,8 +5,7 @@ mirrored, tilted, with a mount offset), a robot pose, a CeilingScene dressed wit
 crosses scattered in view, the rendered image and ``frame_truth``.
 
 A detection matches a true cross when its centre is within ``max_px`` of the cross's projection.
-The angle error is taken against the nearer of the cross's two arms (a cross is symmetric: either
-arm's image angle is a correct answer; under a non-conformal lens the two differ by more than pi/2).
+The angle error is against Camera.project's symmetric image angle.
 
 Example:
     >>> import numpy as np
@@ -58,7 +57,6 @@ class Frame:
     q_px: np.ndarray
     theta_i: np.ndarray
     fully_visible: np.ndarray
-    theta_other: np.ndarray  # (K,) image angle of the other arm (theta + pi/2)
 
 
 def random_frame(rng, camera: Camera, *, polarity="dark", n_crosses=(3, 8), distractors=True,
@@ -115,11 +113,7 @@ def random_frame(rng, camera: Camera, *, polarity="dark", n_crosses=(3, 8), dist
     img = render_frame(camera, pose, scene, rng, blur_px=blur_px, noise_sigma=noise_sigma,
                        vignetting=vignetting, jpeg_quality=jpeg_quality)
     ids, qt, th, full = frame_truth(camera, pose, scene)
-    cam_z = camera_height(camera, scene)
-    other = scene.crosses[ids].copy()
-    other[:, 2] += np.pi / 2
-    _, th2 = camera.project(pose[None], other, scene.z[ids] - cam_z)
-    return Frame(img, camera, pose, scene, ids, qt, th, full, th2)
+    return Frame(img, camera, pose, scene, ids, qt, th, full)
 
 
 @dataclass
@@ -127,7 +121,7 @@ class Match:
     """Scores of one frame: errors of matched fully visible crosses, misses, false positives."""
 
     err_px: np.ndarray  # (M, 2) detection - truth, matched fully visible crosses
-    err_theta: np.ndarray  # (M,) radians, against the nearer arm
+    err_theta: np.ndarray  # (M,) radians
     n_true: int  # fully visible crosses
     n_found: int
     n_false: int  # detections not near any cross in the frame
@@ -155,9 +149,7 @@ def match(frame: Frame, det, max_px: float = 3.0) -> Match:
             n_found += 1
             errs.append(uv[j] - frame.q_px[k])
             tq.append(frame.q_px[k])
-            e1 = quarter_diff(det.theta[j], frame.theta_i[k])
-            e2 = quarter_diff(det.theta[j], frame.theta_other[k])
-            eth.append(e1 if abs(e1) <= abs(e2) else e2)
+            eth.append(quarter_diff(det.theta[j], frame.theta_i[k]))
         else:
             n_partial += 1
     return Match(np.array(errs).reshape(-1, 2), np.array(eth), int(frame.fully_visible.sum()),

@@ -157,10 +157,11 @@ def _clip_box(poly, box):
 def _clip_halfplanes(P, dist_fns, vmax):
     """Clip polygons P (n, V, 2) by half-planes; each dist_fn(P) (n, V) is >= 0 inside."""
     n = len(P)
+    valid = np.ones(P.shape[:2], bool)  # slots past a polygon's count repeat its last vertex
     for fn in dist_fns:
         d = fn(P)
         Pn, dn = np.roll(P, -1, 1), np.roll(d, -1, 1)
-        inside, cross = d >= 0, (d >= 0) != (dn >= 0)
+        inside, cross = (d >= 0) & valid, (d >= 0) != (dn >= 0)
         t = d / np.where(cross, d - dn, 1.0)
         inter = P + t[..., None] * (Pn - P)
         V = P.shape[1]
@@ -171,6 +172,7 @@ def _clip_halfplanes(P, dist_fns, vmax):
         idx = np.minimum(np.arange(2 * V)[None], np.maximum(cnt - 1, 0)[:, None])
         idx = np.take_along_axis(order, idx, 1)[:, :vmax]
         P = np.take_along_axis(out, idx[..., None], 1)
+        valid = np.arange(P.shape[1])[None] < cnt[:, None]
     return P
 
 
@@ -450,7 +452,7 @@ def frame_truth(camera: Camera, T_world_robot, scene: CeilingScene, margin_px: f
     """Which crosses are in the frame, where (Camera.project) and whether they are whole.
 
     Returns ids (K,) of crosses whose centre projects inside the image (in front of the camera),
-    q_px (K, 2) raw pixels, theta_i (K,) image angle of the arm at theta (in [0, pi/2)) and
+    q_px (K, 2) raw pixels, theta_i (K,) image angle (Camera.project's, in [0, pi/2)) and
     fully_visible (K,): every outline corner and edge midpoint is inside the image by margin_px
     and no height step hides any of them.
     """
