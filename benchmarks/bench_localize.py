@@ -3,7 +3,8 @@
 Run: uv run python benchmarks/bench_localize.py [--quick] [--json out.json]
 
 Global localization: kidnapped-robot queries with 3 detections against random maps of 100 to
-100,000 crosses (density 0.8 per square metre). Tracking: Localizer.step with 5 detections per
+100,000 crosses (density 0.8 per square metre). "correct" counts answers with status ok whose
+pose holds the truth within its covariance (chi-square, 3 dof, tail 1e-4). Tracking: Localizer.step with 5 detections per
 frame along a drive, after the first frame. Baselines measured in the same run:
 - global localization: a brute-force matcher that tries every ordered map pair within the
   camera's footprint for one detection pair (what the pair index avoids), on the maps where it
@@ -62,6 +63,13 @@ def brute_force_pairs(xyt, max_dist, d, dth, tol_d, tol_t):
     return hits
 
 
+def consistent(h, pose) -> bool:
+    """The right answer: the truth within the hypothesis's covariance (chi-square 3 dof, 1e-4)."""
+    e = h.pose - pose
+    e[2] = wrap_pi(e[2])
+    return bool(e @ np.linalg.solve(h.cov, e) < 21.1)
+
+
 def bench_global(sizes, n_queries, rng):
     rows = []
     for n in sizes:
@@ -74,7 +82,7 @@ def bench_global(sizes, n_queries, rng):
             t0 = time.perf_counter()
             res = gl.localize(CAM.unproject(uv, th), SIGMA_PX, SIGMA_TH)
             times.append(time.perf_counter() - t0)
-            correct += bool(res.status == "ok" and np.hypot(*(res.best.pose[:2] - pose[:2])) < 0.005)
+            correct += bool(res.status == "ok" and consistent(res.best, pose))
         brute = None
         if n <= 10000:
             max_dist = footprint_diameter(CAM, 2.5)
