@@ -36,5 +36,26 @@ def demo(out, seed, force):
     click.echo(f"files: {out}/ (map.yaml, calib.yaml, drive/, detections.csv, poses.csv)")
 
 
+@main.command(help="Write a simulated drive folder (rendered images, odometry) and its truth, "
+                   "for trying the tools before a robot is ready. SCENARIO: bay, building, "
+                   "multi-height, relocalization or board.")
+@click.argument("scenario")
+@click.argument("outdir", type=click.Path(path_type=Path))
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--fps", type=float, default=5.0, show_default=True, help="Frames per second.")
+@click.option("--mirrored", is_flag=True, help="A flipped image (the driver's flip option).")
+@click.option("--jobs", type=int, default=None, help="Rendering processes (default: 2).")
+@force_option
+@user_errors
+def simulate(scenario, outdir, seed, fps, mirrored, jobs, force):
+    from ceilnav.sim.scenarios import build_scenario, write_scenario
+
+    scn = build_scenario(scenario, seed=seed, fps=fps, mirrored=mirrored)
+    total = len(scn.t) if scenario != "board" else 24
+    with tqdm(total=total, desc=f"render {scenario}", unit="frame", disable=None) as bar:
+        write_scenario(scn, outdir, force=force, jobs=jobs, progress=bar.update, seed=seed)
+    click.echo(f"{scenario}: {total} frames -> {outdir}/ (truth in {outdir}/truth/)")
+
+
 if __name__ == "__main__":
     main()
