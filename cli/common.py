@@ -39,3 +39,18 @@ def _raise_interrupt(signum, frame):
 
 
 force_option = click.option("--force", is_flag=True, help="Overwrite existing outputs.")
+
+
+def detect_with_progress(drive, calib=None, detector_config=None, jobs=None, debug_dir=None):
+    """Run the cross detector over a drive with a progress bar (survey detect, localize, ...)."""
+    from tqdm import tqdm
+
+    from ceilnav.detect.drive import detect_drive
+    from ceilnav.detect.settings import read_detector_config
+
+    config = None
+    if detector_config is not None:
+        config = read_detector_config(detector_config, None if calib is None else calib.camera)
+    with tqdm(total=len(drive), desc="detect", unit="frame", disable=None) as bar:
+        return detect_drive(drive, calib, config, jobs=jobs, progress=bar.update,
+                            debug_dir=debug_dir)

@@ -9,12 +9,11 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from ceilnav.errors import CeilnavError
 from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
 from ceilnav.formats.atomic import check_writable
 from ceilnav.localize_drive import localize_drive, with_detection_noise
 from ceilnav.localizer_config import config_to_dict, read_localizer_config
-from cli.common import force_option, user_errors
+from cli.common import detect_with_progress, force_option, user_errors
 
 
 @click.command(help="Localize every frame of a drive against a map of identical crosses, with "
@@ -29,13 +28,15 @@ from cli.common import force_option, user_errors
 @click.option("-o", "--output", type=click.Path(path_type=Path), help="poses.csv to write.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
               help="Localizer settings (sample_configs/localizer.yaml).")
+@click.option("--detector-config", type=click.Path(path_type=Path),
+              help="Detector settings (sample_configs/detector.yaml), when detecting.")
 @click.option("--sigma-px", type=float, help="Detection centre sigma in pixels (overrides config).")
 @click.option("--print-config", is_flag=True, help="Print the effective settings and exit.")
 @force_option
 @click.version_option(package_name="ceilnav")
 @user_errors
-def main(drive_dir, calib_path, map_path, det_path, output, config_path, sigma_px, print_config,
-         force):
+def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
+         sigma_px, print_config, force):
     config = read_localizer_config(config_path) if config_path else None
     from ceilnav.localizer import LocalizerConfig
     config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
@@ -49,7 +50,7 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, sigma_p
     check_writable(output, force)  # fail before the work, not after
     drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
     if det_path is None:
-        detections = detect_drive(drive, calib)
+        detections = detect_with_progress(drive, calib, detector_config)
     else:
         detections = read_detections(det_path)
     with tqdm(total=len(drive), desc="localize", unit="frame", disable=None) as bar:
@@ -62,15 +63,6 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, sigma_p
     click.echo(f"{len(drive)} frames: {c['ok']} ok, {c['ambiguous']} ambiguous, {c['lost']} lost; "
                f"{result.relocalizations} relocalizations; median position sigma "
                f"{1e3 * med:.2f} mm -> {output}")
-
-
-def detect_drive(drive, calib):
-    """Run the cross detector over the drive's images."""
-    try:
-        from ceilnav.detect.drive import detect_drive as run
-    except ImportError:
-        raise CeilnavError("no --detections given and this install has no cross detector") from None
-    return run(drive, calib)
 
 
 if __name__ == "__main__":

@@ -57,5 +57,36 @@ def simulate(scenario, outdir, seed, fps, mirrored, jobs, force):
     click.echo(f"{scenario}: {total} frames -> {outdir}/ (truth in {outdir}/truth/)")
 
 
+main.add_command(__import__("cli.survey_solve_cmd", fromlist=["solve"]).solve)
+
+
+@main.command(help="Detect the crosses in every frame of a drive (in parallel, with progress) "
+                   "and write detections.csv (t, u, v, theta, sigma_px, score).")
+@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=True)
+@click.option("--calib", "calib_path", type=click.Path(path_type=Path),
+              help="calib.yaml: with it, centres are fitted in the undistorted ceiling plane.")
+@click.option("--config", "config_path", type=click.Path(path_type=Path),
+              help="Detector settings (sample_configs/detector.yaml).")
+@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+@click.option("--debug-dir", type=click.Path(path_type=Path),
+              help="Write every frame with its detections drawn here.")
+@click.option("--jobs", type=int, default=None, help="Processes (default: the cores, up to 2).")
+@force_option
+@user_errors
+def detect(drive_dir, calib_path, config_path, output, debug_dir, jobs, force):
+    from ceilnav.formats import read_calib, read_drive, write_detections
+    from ceilnav.formats.atomic import check_writable
+    from cli.common import detect_with_progress
+
+    check_writable(output, force)
+    drive = read_drive(drive_dir)
+    calib = read_calib(calib_path) if calib_path else None
+    det = detect_with_progress(drive, calib, config_path, jobs, debug_dir)
+    write_detections(output, det, force=force)
+    per = len(det) / max(len(drive), 1)
+    click.echo(f"{len(drive)} frames: {len(det)} crosses ({per:.1f} per frame) -> {output}"
+               + (f"; drawn frames in {debug_dir}/" if debug_dir else ""))
+
+
 if __name__ == "__main__":
     main()

@@ -1,0 +1,93 @@
+"""Detect the crosses in every frame of a drive, in parallel, with progress and debug images.
+
+``detect_drive(drive, calib)`` returns the drive's detections in the documented CSV layout
+(``ceilnav.formats.Detections``: t, u, v, theta plus sigma_px and score columns). With a
+calibration the detector fits the arm edges in the undistorted ceiling plane (unbiased centres
+under lens distortion); without one it works in raw pixels.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ceilnav.detect.config import DetectorConfig
+from ceilnav.detect.detector import detect_crosses
+from ceilnav.formats import Calibration, Detections, Drive
+from ceilnav.formats.atomic import atomic_write_bytes
+
+
+def detect_drive(drive: Drive, calib: Calibration | None = None,
+                 config: DetectorConfig | None = None, jobs: int | None = None,
+                 progress=None, debug_dir=None) -> Detections:
+    """Detections of every frame. jobs: processes (default: the machine's cores, at most 2 per
+    frame chunk of 16); progress(n) after each chunk; debug_dir: frames with detections drawn."""
+    camera = calib.camera if calib is not None else None
+    config = config or DetectorConfig()
+    n = len(drive)
+    idx = list(range(n))
+    size = 16
+    chunks = [(drive, camera, config, idx[i:i + size], None if debug_dir is None else
+               str(debug_dir)) for i in range(0, n, size)]
+    if debug_dir is not None:
+        Path(debug_dir).mkdir(parents=True, exist_ok=True)
+    jobs = jobs or min(os.cpu_count() or 1, 2)
+    results = []
+    if jobs <= 1 or len(chunks) <= 1:
+        for c in chunks:
+            results.append(_detect_chunk(c))
+            if progress:
+                progress(len(c[3]))
+    else:
+        with ProcessPoolExecutor(jobs) as pool:
+            for c, r in zip(chunks, pool.map(_detect_chunk, chunks)):
+                results.append(r)
+                if progress:
+                    progress(len(c[3]))
+    rows = [row for chunk in results for row in chunk]
+    if not rows:
+        return Detections(np.zeros(0), np.zeros((0, 2)), np.zeros(0),
+                          extra={"sigma_px": np.zeros(0), "score": np.zeros(0)})
+    t, uv, th, sig, score = (np.array(x) for x in zip(*rows))
+    return Detections(t, uv, th, extra={"sigma_px": sig, "score": score})
+
+
+def _detect_chunk(args):
+    """Detections (t, uv, theta, sigma, score) rows for frames ``indices`` of a drive."""
+    import cv2
+
+    drive, camera, config, indices, debug_dir = args
+    cv2.setNumThreads(1)
+    rows = []
+    for i in indices:
+        img = drive.load_image(i)
+        det = detect_crosses(img, config, camera=camera)
+        t = float(drive.frame_times[i])
+        rows += [(t, det.uv[k], det.theta[k], det.sigma_px[k], det.score[k])
+                 for k in range(len(det))]
+        if debug_dir is not None:
+            out = draw_detections(img, det.uv, det.theta)
+            ok, buf = cv2.imencode(".png", out)
+            atomic_write_bytes(Path(debug_dir) / f"{Path(drive.image_paths[i]).stem}.png",
+                               buf.tobytes(), force=True)
+    return rows
+
+
+def draw_detections(image, uv, theta, arm_px: float = 18.0) -> np.ndarray:
+    """A colour copy of a grey image with each detection's centre and arm directions drawn."""
+    import cv2
+
+    out = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
+    for (u, v), th in zip(uv, theta):
+        for k in range(4):
+            a = th + k * np.pi / 2
+            tip = (u + arm_px * np.cos(a), v + arm_px * np.sin(a))
+            color = (0, 0, 255) if k == 0 else (0, 200, 0)  # red: the reported arm
+            cv2.line(out, (int(round(u * 16)), int(round(v * 16))),
+                     (int(round(tip[0] * 16)), int(round(tip[1] * 16))), color, 1, cv2.LINE_AA, 4)
+        cv2.circle(out, (int(round(u * 16)), int(round(v * 16))), 3 * 16, (0, 255, 255), 1,
+                   cv2.LINE_AA, 4)
+    return out
