@@ -72,5 +72,160 @@ def intrinsics_cmd(images_glob, board_text, spacing_m, model, output, report_dir
             click.echo(f"wrote {path}")
 
 
+
+def _image_size(text):
+    if text is None:
+        return None
+    from ceilnav.errors import CeilnavError
+
+    try:
+        w, h = (int(x) for x in text.lower().split("x"))
+        if w < 1 or h < 1:
+            raise ValueError
+    except ValueError:
+        raise CeilnavError(f"--image-size: expected WIDTHxHEIGHT in pixels such as 640x480, "
+                           f"got {text!r}") from None
+    return w, h
+
+
+def _read_intrinsics(path):
+    """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml)."""
+    from pathlib import Path
+
+    from ceilnav.camera import Camera
+    from ceilnav.errors import CeilnavError
+
+    p = Path(path)
+    if p.suffix in (".yaml", ".yml"):
+        from ceilnav.formats import read_calib
+
+        cam = read_calib(p).camera
+        return Camera(cam.lensmodel, cam.intrinsics, cam.image_size)
+    if not p.is_file():
+        raise CeilnavError(f"{p}: expected an mrcal .cameramodel file, got no such file")
+    import mrcal
+
+    try:
+        m = mrcal.cameramodel(str(p))
+        lens, intr = m.intrinsics()
+        return Camera(lens, intr, tuple(int(s) for s in m.imagersize()))
+    except Exception as e:  # mrcal raises several kinds for a bad file
+        msg = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise CeilnavError(f"{p}: expected an mrcal .cameramodel file, got {msg}") from None
+
+
+def _detections(drive, path):
+    from ceilnav.errors import CeilnavError
+    from ceilnav.formats import read_detections
+
+    if path:
+        return read_detections(path)
+    try:
+        from ceilnav.detect.drive import detect_drive
+    except ImportError:
+        raise CeilnavError("no detector available (ceilnav.detect.drive is missing): pass "
+                           "--detections det.csv") from None
+    from tqdm import tqdm
+
+    with tqdm(total=len(drive), desc="detecting crosses", leave=False) as bar:
+        return detect_drive(drive, calib=None, progress=bar.update)
+
+
+@main.command("ceiling")
+@click.option("--drive", "drive_dir", required=True, type=click.Path(),
+              help="Drive folder (frames.csv, odometry.csv) under known crosses, with "
+                   "rotations in place and some straight driving.")
+@click.option("--map", "map_path", required=True, type=click.Path(),
+              help="Map of the known crosses (ceilnav.map YAML).")
+@click.option("--intrinsics", "intrinsics_path", type=click.Path(),
+              help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml. Without "
+                   "it a pinhole is fitted (f/h and the principal point).")
+@click.option("--detections", "detections_path", type=click.Path(),
+              help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
+@click.option("--image-size", "image_size", metavar="WxH",
+              help="Image size in pixels, needed without --intrinsics when the drive's images "
+                   "are not the camera's (e.g. placeholders).")
+@click.option("--sigma-px", default=0.2, show_default=True, type=float,
+              help="Detection centre noise assumed at the start (re-estimated from the "
+                   "residuals).")
+@click.option("--sigma-theta-deg", default=0.3, show_default=True, type=float,
+              help="Detection angle noise assumed at the start (re-estimated).")
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="calib.yaml to write.")
+@click.option("--report", "report_dir", type=click.Path(file_okay=False),
+              help="Folder for report.md, report.json, residuals.png, trajectory.png (and the "
+                   "check).")
+@force_option
+@user_errors
+def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size, sigma_px,
+                sigma_theta_deg, output, report_dir, force):
+    """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
+    import numpy as np
+
+    from calib.ceiling import calibrate_ceiling, write_calibration
+    from calib.ceiling.output import to_calibration
+    from calib.ceiling.report import check_report_writable, write_report
+    from ceilnav.errors import CeilnavError
+    from ceilnav.formats import read_drive, read_map
+    from ceilnav.formats.atomic import check_writable
+
+    check_writable(output, force)
+    if report_dir:
+        check_report_writable(report_dir, force)
+    if sigma_px <= 0 or sigma_theta_deg <= 0:
+        raise CeilnavError("--sigma-px and --sigma-theta-deg must be positive")
+    size = _image_size(image_size)
+    drive = read_drive(drive_dir)
+    known = read_map(map_path)
+    intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
+    det = _detections(drive, detections_path)
+    cal = calibrate_ceiling(drive, known, det, intrinsics=intr, image_size=size,
+                            sigma_px=sigma_px, sigma_theta=np.radians(sigma_theta_deg),
+                            verbose=True)
+    note = f"calib ceiling --drive {drive_dir} --map {map_path}" + (
+        f" --intrinsics {intrinsics_path}" if intrinsics_path else "")
+    write_calibration(output, cal, force=force, notes=note)
+    click.echo(cal.summary_table())
+    click.echo(f"wrote {output}")
+    if report_dir:
+        from calib.check import check_calibration
+
+        click.echo("checking with the runtime localizer ...")
+        chk = check_calibration(drive, to_calibration(cal), known, det)
+        click.echo(chk.table())
+        for path in write_report(cal, report_dir, force, check=chk, known_map=known):
+            click.echo(f"wrote {path}")
+
+
+@main.command("check")
+@click.option("--drive", "drive_dir", required=True, type=click.Path(), help="Drive folder.")
+@click.option("--calib", "calib_path", required=True, type=click.Path(), help="calib.yaml.")
+@click.option("--map", "map_path", required=True, type=click.Path(), help="Map of the crosses.")
+@click.option("--detections", "detections_path", type=click.Path(),
+              help="Detections CSV; default: run the detector.")
+@click.option("--json", "json_path", type=click.Path(dir_okay=False),
+              help="Also write the numbers to this JSON file.")
+@force_option
+@user_errors
+def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, force):
+    """Localize a drive with the runtime localizer and report residuals and pose consistency."""
+    import json
+
+    from calib.check import check_calibration
+    from ceilnav.formats import read_calib, read_drive, read_map
+    from ceilnav.formats.atomic import atomic_write_text, check_writable
+
+    if json_path:
+        check_writable(json_path, force)
+    drive = read_drive(drive_dir)
+    calib = read_calib(calib_path)
+    known = read_map(map_path)
+    det = _detections(drive, detections_path)
+    res = check_calibration(drive, calib, known, det)
+    click.echo(res.table())
+    if json_path:
+        atomic_write_text(json_path, json.dumps(res.to_dict(), indent=2) + "\n", force=force)
+        click.echo(f"wrote {json_path}")
+
 if __name__ == "__main__":
     main()
