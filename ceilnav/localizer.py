@@ -32,6 +32,12 @@ Per frame:
 5. Status: 'lost' without hypotheses or when the best one's position sigma exceeds
    ``lost_sigma_xy``; 'ambiguous' when a rival hypothesis is within ``ambiguity_log_ratio`` of the
    best; else 'ok'.
+
+Detections that carry their own centre sigma (the detector's ``sigma_px``) are floored at
+``min_sigma_px``: on rendered drives the detector's per-detection errors are 0.045 px RMS, but a
+slow robot sees each cross from almost the same place frame after frame, so the errors are
+correlated in time and do not average out as independent noise would. With the floor at 0.08 px
+the NEES on the simulated calibration bay averages 3.2 (0.02 px: 31; 0.05 px: 7.1).
 """
 
 from __future__ import annotations
@@ -60,6 +66,7 @@ class LocalizerConfig:
     no_odometry_sigma_xy: float = 0.05  # m per frame, random walk when there is no odometry
     no_odometry_sigma_theta: float = np.radians(3.0)
     sigma_px: float = 0.3  # detection centre sigma when the detections carry none
+    min_sigma_px: float = 0.08  # floor on the detections' own sigmas (see below)
     sigma_theta: float = np.radians(0.5)  # image-angle sigma of a detection
     map_sigma_xy: float = 0.0  # added to every map cross without a covariance of its own
     map_sigma_theta: float = 0.0
@@ -113,8 +120,8 @@ class Localizer:
         >>> loc = Localizer(xyt, cam)
         >>> q, th = cam.project(np.zeros(3), xyt)
         >>> out = loc.step(0.0, None, q, th)
-        >>> out.status, np.round(out.pose, 6).tolist()
-        ('ok', [0.0, 0.0, 0.0])
+        >>> out.status, np.round(out.pose, 6).tolist() == [0.0, 0.0, 0.0]
+        ('ok', True)
     """
 
     def __init__(self, map_xyt, camera: Camera, map_z=None, map_cov=None,
@@ -157,7 +164,7 @@ class Localizer:
         uv = np.asarray(uv, float).reshape(-1, 2)
         theta = np.asarray(theta, float).reshape(-1)
         k = len(uv)
-        sig = cfg.sigma_px if sigma_px is None else sigma_px
+        sig = cfg.sigma_px if sigma_px is None else np.maximum(sigma_px, cfg.min_sigma_px)
         event = ""
         n_matched = 0
         if k:

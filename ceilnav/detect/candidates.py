@@ -9,11 +9,13 @@ On an image where the markers are bright (a dark-polarity image is inverted firs
    than that vanish, so a cross touching them is cut free;
 3. connected components; a component of cross size and shape is a candidate. Any other large one
    (a cross touching a bright light panel in bright polarity, or a cable or tile line wider than
-   the first opening) is cleaned in its bounding box: an opening with a kernel wider than the
-   widest arm keeps only the panels, which are removed (dilated by one pixel), then an opening
-   with 0.85 x the smallest arm width cuts the wider lines; what is left is split again.
+   the first opening) is cleaned in its bounding box: an opening with 0.85 x the smallest arm
+   width cuts the wider lines; holes are filled (a panel thresholds as a ring: its inside is its
+   own local mean) and an opening with a kernel wider than the widest arm keeps only the panels,
+   which are removed (dilated by one pixel); what is left is split again.
 
-For each candidate: centroid, and the arm angle as a circular mean of 4 phi over its pixels
+For each candidate: the deepest point of the blob (distance transform), and the arm angle as a
+circular mean of 4 phi over its pixels
 (weights r^2; a cross's second moments are isotropic and tell nothing). The width and length come
 from the area ``A = 2 L W - W^2`` and the extent along the arms. Refinement (refine.py) does the rest.
 
@@ -25,8 +27,8 @@ Example:
     array(...)
     >>> from ceilnav.detect.config import DetectorConfig
     >>> c = find_candidates(255 - img, DetectorConfig(arm_length_px=(30, 60)))
-    >>> np.round(c.centre, 1).tolist()
-    [[80.0, 59.0]]
+    >>> len(c), bool(np.abs(c.centre - [80, 59]).max() <= 1.0)  # rough: refine.py does the rest
+    (1, True)
 """
 
 from __future__ import annotations
@@ -94,12 +96,16 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
                 out.append(e)
                 continue
         # not a lone cross: a cross merged with a panel, a cable or tile lines, or nothing
-        m = roi.astype(np.uint8)
+        m = cv2.morphologyEx(roi.astype(np.uint8), cv2.MORPH_OPEN, _rect(k2))
         if kb < min(bw, bh):
-            wide = cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(kb))
+            # a panel thresholds as a ring (its inside is its own local mean): fill, then find it
+            solid = np.zeros_like(m)
+            cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(solid, cs, -1, 1, -1)
+            wide = cv2.morphologyEx(solid, cv2.MORPH_OPEN, _rect(kb))
             if wide.any():
                 m &= ~cv2.dilate(wide, np.ones((3, 3), np.uint8)) & 1
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k2))
+                m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k))
         n2, lab2, st2, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         for j in range(1, n2):
             x2, y2, bw2, bh2, a2 = st2[j]
@@ -123,14 +129,20 @@ def _rect(k: int) -> np.ndarray:
 def _estimate(roi: np.ndarray, x0: int, y0: int):
     """(cx, cy, phi, W, L) of a blob given as a boolean ROI at offset (x0, y0)."""
     ys, xs = np.nonzero(roi)
-    cx, cy = xs.mean(), ys.mean()
+    # centre: the deepest point of the blob (a cross's centre is 0.71 W from the background, its
+    # arms 0.5 W), robust to an arm trimmed by a panel or a cable stub, unlike the centroid
+    m = np.pad(roi.astype(np.uint8), 1)
+    dt = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    top = dt >= dt.max() - 0.5
+    ty, tx = np.nonzero(top)
+    cx, cy = tx.mean(), ty.mean()
     dx, dy = xs - cx, ys - cy
     r2 = dx * dx + dy * dy
     z = np.sum(r2 * np.exp(4j * np.arctan2(dy, dx)))
     phi = (np.angle(z) / 4) % (np.pi / 2)
     c, s = np.cos(phi), np.sin(phi)
     u, v = np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
-    L = float(np.percentile(np.maximum(u, v), 99.5)) * 2 + 1
+    L = float(np.max(np.maximum(u, v))) * 2 + 1
     A = float(len(xs))
     W = L - np.sqrt(max(L * L - A, 0.0))
     return cx + x0, cy + y0, phi, W, L

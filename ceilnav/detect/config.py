@@ -13,7 +13,7 @@ Example:
     >>> cam = Camera.pinhole(500.0, 319.5, 239.5, (640, 480), h_m=2.5)
     >>> c = DetectorConfig.for_camera(cam, 0.20, 0.04)
     >>> [round(x, 1) for x in c.arm_length_px], [round(x, 3) for x in c.width_ratio]
-    ([32.0, 48.0], [0.16, 0.24])
+    ([33.3, 48.0], [0.167, 0.24])
 """
 
 from __future__ import annotations
@@ -56,14 +56,14 @@ class DetectorConfig:
     border_margin_px: float = 2.0
     downsample: int | None = None
     profiles_per_side: int = 10
-    iterations: int = 2
+    iterations: int = 3
 
     def __post_init__(self):
         if self.polarity not in POLARITY:
             raise ValueError(f"polarity must be one of {POLARITY}, got {self.polarity!r}")
         lo, hi = self.arm_length_px
-        if not 8 <= lo <= hi:
-            raise ValueError(f"arm_length_px must be (min, max) with 8 <= min <= max, got {self.arm_length_px}")
+        if not 4 <= lo <= hi:
+            raise ValueError(f"arm_length_px must be (min, max) with 4 <= min <= max, got {self.arm_length_px}")
         rlo, rhi = self.width_ratio
         if not 0 < rlo <= rhi < 1:
             raise ValueError(f"width_ratio must be (min, max) in (0, 1), got {self.width_ratio}")

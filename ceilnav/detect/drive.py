@@ -8,8 +8,6 @@ under lens distortion); without one it works in raw pixels.
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -18,13 +16,14 @@ from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.detector import detect_crosses
 from ceilnav.formats import Calibration, Detections, Drive
 from ceilnav.formats.atomic import atomic_write_bytes
+from ceilnav.parallel import process_map
 
 
 def detect_drive(drive: Drive, calib: Calibration | None = None,
                  config: DetectorConfig | None = None, jobs: int | None = None,
                  progress=None, debug_dir=None) -> Detections:
-    """Detections of every frame. jobs: processes (default: the machine's cores, at most 2 per
-    frame chunk of 16); progress(n) after each chunk; debug_dir: frames with detections drawn."""
+    """Detections of every frame. jobs: processes (default: the machine's cores; frames go in
+    chunks of 16); progress(n) after each chunk; debug_dir: frames with detections drawn."""
     camera = calib.camera if calib is not None else None
     config = config or DetectorConfig()
     n = len(drive)
@@ -34,19 +33,7 @@ def detect_drive(drive: Drive, calib: Calibration | None = None,
                str(debug_dir)) for i in range(0, n, size)]
     if debug_dir is not None:
         Path(debug_dir).mkdir(parents=True, exist_ok=True)
-    jobs = jobs or min(os.cpu_count() or 1, 2)
-    results = []
-    if jobs <= 1 or len(chunks) <= 1:
-        for c in chunks:
-            results.append(_detect_chunk(c))
-            if progress:
-                progress(len(c[3]))
-    else:
-        with ProcessPoolExecutor(jobs) as pool:
-            for c, r in zip(chunks, pool.map(_detect_chunk, chunks)):
-                results.append(r)
-                if progress:
-                    progress(len(c[3]))
+    results = process_map(_detect_chunk, chunks, jobs, progress, weight=lambda c: len(c[3]))
     rows = [row for chunk in results for row in chunk]
     if not rows:
         return Detections(np.zeros(0), np.zeros((0, 2)), np.zeros(0),

@@ -16,7 +16,7 @@ Example:
     >>> cam = Camera("LENSMODEL_OPENCV4", np.array([500, 500, 320, 240, -0.2, 0.05, 0, 0]), (640, 480))
     >>> fs = FitSpace(cam)
     >>> q = np.array([[600.0, 50.0]])
-    >>> bool(np.allclose(fs.to_raw(fs.to_fit(q)), q, atol=1e-6))
+    >>> bool(np.allclose(fs.to_raw(fs.to_fit_exact(q)), q, atol=1e-6))  # to_fit: table, < 3e-3 px
     True
 """
 

@@ -58,6 +58,9 @@ class Refined:
     ok: np.ndarray
 
 
+SIGMA_INFLATION = 2.5
+
+
 def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples of img at points (..., 2) (x, y), as float."""
     shp = pts.shape[:-1]
@@ -85,6 +88,15 @@ def _first_crossing(f: np.ndarray, thr: np.ndarray):
     return i - 1 + frac, found
 
 
+def _nanmedian_rows(x: np.ndarray) -> np.ndarray:
+    """(K,) lower median of each row of x (K, M) ignoring NaN; NaN for an all-NaN row."""
+    fin = np.isfinite(x)
+    cnt = fin.sum(1)
+    srt = np.sort(np.where(fin, x, np.inf), 1)
+    med = srt[np.arange(len(x)), np.maximum(cnt - 1, 0) // 2]
+    return np.where(cnt > 0, med, np.nan)
+
+
 def _in_image(pts, shape, margin=0.0):
     h, w = shape
     return ((pts[..., 0] >= margin) & (pts[..., 0] <= w - 1 - margin)
@@ -103,13 +115,21 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
     L = np.clip(cand.length.astype(float), *config.arm_length_px)
     T = config.profiles_per_side
     res = None
-    for _ in range(max(1, config.iterations)):
+    n_it = max(1, config.iterations)
+    for it in range(n_it):
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
             res = _pass(img, sign, c, phi, W, L, T, config, space)
-        c, phi = res.uv, res.theta
-        W = np.where(np.isfinite(res.width), res.width, W).clip(*config.width_px)
-        L = np.where(np.isfinite(res.length), res.length, L).clip(W * 1.5, None)
+        if it == n_it - 1:
+            break
+        # drop what is hopeless before the next pass
+        keep = (res.score >= 0.4 * config.min_edge_fraction) & np.isfinite(res.uv).all(1)
+        c, phi = res.uv[keep], res.theta[keep]
+        W = np.where(np.isfinite(res.width[keep]), res.width[keep], W[keep]).clip(*config.width_px)
+        L = np.where(np.isfinite(res.length[keep]) & (res.length[keep] > 0), res.length[keep],
+                     L[keep]).clip(W * 1.5, None)
+        if len(c) == 0:
+            break
     return res
 
 
@@ -168,7 +188,7 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
             break
         ra = np.where(w > 0, np.abs(r), np.nan)
         with np.errstate(all="ignore"):
-            mad = 1.4826 * np.nanmedian(ra.reshape(K, -1), 1)
+            mad = 1.4826 * _nanmedian_rows(ra.reshape(K, -1))
         thr = np.maximum(3 * np.nan_to_num(mad, nan=1.0), 0.15)
         w = (V & (np.abs(r) < thr[:, None, None, None])).astype(float)
     cnt = w.sum(-1)  # (K, 2, 2)
@@ -194,30 +214,39 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     var_mid = 0.25 * (resid[:, None] / scale[:, None]) ** 2 * (1 / np.maximum(cnt[..., 0], 1)
                                                               + 1 / np.maximum(cnt[..., 1], 1))
     sigma = np.sqrt(var_mid.mean(1) / np.maximum(np.abs(det), 0.5)) * scale
-    sigma = np.hypot(sigma, 0.005)
+    # The edge profiles are not independent samples (the blur correlates neighbours, and the
+    # sub-pixel edge estimator has a small bias), so the propagated sigma is inflated by a factor
+    # measured on rendered frames: actual per-axis error / propagated sigma = 2.4 to 2.6 at
+    # noise 1, 2 and 4 grey levels (docs/detector.md).
+    sigma = np.hypot(SIGMA_INFLATION * sigma, 0.005)
     width = width_fit.mean(1) * scale
     # tips along each arm's midline
     ang2 = theta[:, None] + QUARTER * np.arange(4)[None]
     D2 = np.stack([np.cos(ang2), np.sin(ang2)], -1)
     r_max = np.minimum(0.6 * config.arm_length_px[1], 0.6 * width / config.width_ratio[0])
+    width = np.nan_to_num(width, nan=0.0, posinf=0.0, neginf=0.0)
     r_min = 0.5 * width + 1.0
-    R = int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2
+    r_max = np.nan_to_num(np.maximum(r_max, r_min + 1.0), nan=2.0)
+    R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 1000)
     rr = r_min[:, None] + (r_max - r_min)[:, None] * np.linspace(0, 1, R)[None]  # (K, R)
     tp = uv[:, None, None, :] + rr[:, None, :, None] * D2[:, :, None, :]  # (K, 4, R, 2)
     ft = sign * _sample(img, tp)
     vin = np.where(valid, inner, np.nan).reshape(K, -1)
     vout = np.where(valid, outer, np.nan).reshape(K, -1)
     with np.errstate(all="ignore"):
-        lin, lout = np.nanmedian(vin, 1), np.nanmedian(vout, 1)
+        lin, lout = _nanmedian_rows(vin), _nanmedian_rows(vout)
     thr_t = np.nan_to_num(0.5 * (lin + lout), nan=1e9)
     ti, tfound = _first_crossing(ft, np.broadcast_to(thr_t[:, None], (K, 4)))
     half = r_min[:, None] + ti * ((r_max - r_min) / (R - 1))[:, None]
-    tfound &= _in_image(uv[:, None, :] + half[..., None] * D2, img.shape)
-    with np.errstate(all="ignore"):
-        hmed = np.nanmedian(np.where(tfound, half, np.nan), 1)
-    hmed = np.nan_to_num(hmed, nan=0.0)
-    agree = tfound & (np.abs(half - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
+    tip_raw = uv[:, None, :] + half[..., None] * D2  # (K, 4, 2)
+    tfound &= _in_image(tip_raw, img.shape)
+    # half-lengths compared in fit space, where the four arms are equal whatever the lens
+    half_fit = np.linalg.norm(space.to_fit(tip_raw.reshape(-1, 2)).reshape(K, 4, 2) - xc[:, None], axis=-1)
+    half_px = half_fit * scale[:, None]
+    hmed = np.nan_to_num(_nanmedian_rows(np.where(tfound, half_px, np.nan)), nan=0.0)
+    agree = tfound & (np.abs(half_px - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
     length = 2 * hmed
+    hmed_raw = np.nan_to_num(_nanmedian_rows(np.where(tfound, half, np.nan)), nan=0.0)
     # checks
     frac = w.sum((1, 2, 3)) / (8 * T)
     ok = (frac >= config.min_edge_fraction) & (cnt.min((1, 2)) >= 3)
@@ -231,7 +260,8 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     ok &= (length >= config.arm_length_px[0]) & (length <= config.arm_length_px[1])
     ratio = width / np.maximum(length, 1e-9)
     ok &= (ratio >= config.width_ratio[0]) & (ratio <= config.width_ratio[1])
-    tips = uv[:, None, :] + (hmed[:, None, None] + config.border_margin_px) * D2
+    reach = np.where(tfound, half, hmed_raw[:, None])  # a tip lost in a panel: the median
+    tips = uv[:, None, :] + (reach[..., None] + config.border_margin_px) * D2
     ok &= _in_image(tips, img.shape).all(1)
     ok &= np.isfinite(uv).all(1)
     score = frac * agree.sum(1) / 4

@@ -16,8 +16,9 @@ so every world polygon maps to a polygon. The frame is built in three steps:
    Crosses are then composited at canvas resolution with their exact area coverage (each cross is
    bar A + bar B - centre square, each a convex quad clipped against every pixel square), times the
    visibility of their surface, so their edges carry no rasterisation error.
-2. The lens: every output pixel is unprojected with mrcal (cached per camera) and the canvas is
-   sampled there (cv2.remap, bilinear). A pinhole camera skips this step.
+2. The lens: every output pixel is unprojected with mrcal (cached per camera); the canvas is
+   sampled (cv2.remap, bilinear) on a 2x finer grid of output positions and area-averaged 2x2.
+   A pinhole camera skips this step.
 3. Gaussian blur, vignetting ``1 - vignetting * (r / r_corner)^2``, Gaussian sensor noise, an
    optional JPEG round trip, rounding to uint8.
 
@@ -72,6 +73,8 @@ class Canvas:
     size: tuple[int, int]
     map_u: np.ndarray | None
     map_v: np.ndarray | None
+    map_u2: np.ndarray | None = None  # the same maps at 2x the output resolution
+    map_v2: np.ndarray | None = None
 
 
 def canvas_for(camera: Camera) -> Canvas:
@@ -95,8 +98,12 @@ def canvas_for(camera: Camera) -> Canvas:
         ox, oy = np.floor(fxc * xn.min()) - 3, np.floor(fyc * yn.min()) - 3
         K = np.array([[fxc, 0, -ox], [0, fyc, -oy], [0, 0, 1.0]])
         size = (int(np.ceil(fxc * xn.max() - ox)) + 4, int(np.ceil(fyc * yn.max() - oy)) + 4)
-        cv = Canvas(K, size, (fxc * xn - ox).reshape(h, w).astype(np.float32),
-                    (fyc * yn - oy).reshape(h, w).astype(np.float32))
+        mu, mv = (fxc * xn - ox).reshape(h, w), (fyc * yn - oy).reshape(h, w)
+        # 2x maps by interpolating the exact ones (cv2.resize's pixel-centre convention matches);
+        # the lens mapping is smooth, so this is exact to ~1e-4 px
+        mu2 = cv2.resize(mu, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        mv2 = cv2.resize(mv, (2 * w, 2 * h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+        cv = Canvas(K, size, mu.astype(np.float32), mv.astype(np.float32), mu2, mv2)
     _CANVAS_CACHE[key] = cv
     return cv
 
@@ -214,6 +221,10 @@ class _Painter:
 
     def __init__(self, img, s: int, origin=(0, 0)):
         self.img, self.s, self.origin = img, s, np.asarray(origin, float)
+        h, w = img.shape
+        # the window in canvas pixels, with a margin: polygons are clipped to it before filling
+        lo = (self.origin + 0.5) / s - 0.5 - 2
+        self.box = np.r_[lo, lo + np.array([w, h]) / s + 4]
 
     def fill(self, H, polys_world, value):
         pts = []
@@ -223,9 +234,12 @@ class _Painter:
             q, wz = _apply(H, poly)
             if np.any(wz <= 0) or not np.all(np.isfinite(q)):
                 continue
+            if q.min(0)[0] < self.box[0] or q.min(0)[1] < self.box[1] or \
+                    q.max(0)[0] > self.box[2] or q.max(0)[1] > self.box[3]:
+                q = _clip_box(q, self.box)
+                if len(q) < 3:
+                    continue
             ss = (q + 0.5) * self.s - 0.5 - self.origin
-            if np.abs(ss).max() > 1e6:
-                continue
             pts.append(np.round(ss * (1 << SHIFT)).astype(np.int32))
         if pts:
             cv2.fillPoly(self.img, pts, float(value), cv2.LINE_8, SHIFT)
@@ -389,8 +403,11 @@ def render_frame(camera: Camera, T_world_robot, scene: CeilingScene, rng: np.ran
         pin = ss_img.astype(np.float32)
     _composite_crosses(camera, T_world_robot, scene, canvas, pin, sid, s)
     if canvas.map_u is not None:
-        img = cv2.remap(pin, canvas.map_u, canvas.map_v, cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE)
+        # sample the canvas at 2x the output resolution and area-average: an output pixel is the
+        # mean over its footprint, also where the lens compresses the canvas
+        img2 = cv2.remap(pin, canvas.map_u2, canvas.map_v2, cv2.INTER_LINEAR,
+                         borderMode=cv2.BORDER_REPLICATE)
+        img = cv2.resize(img2, camera.image_size, interpolation=cv2.INTER_AREA)
     else:
         img = pin
     if blur_px > 0:

@@ -22,8 +22,6 @@ Scenarios (deterministic from the seed):
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import numpy as np
 from ceilnav.camera import Camera, Mount
 from ceilnav.errors import CeilnavError
 from ceilnav.odometry import OdometryNoise
+from ceilnav.parallel import process_map
 from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.scene import CeilingRegion, CeilingScene
@@ -165,20 +164,10 @@ def _render_chunk(args):
 
 
 def _render_all(scn: Scenario, paths, jobs, progress, seed):
-    jobs = jobs or min(2, os.cpu_count() or 1)
     size = 20
     chunks = [(scn.camera, scn.scene, scn.truth[i:i + size], paths[i:i + size], scn.render,
                seed, i) for i in range(0, len(paths), size)]
-    if jobs <= 1:
-        for c in chunks:
-            n = _render_chunk(c)
-            if progress:
-                progress(n)
-        return
-    with ProcessPoolExecutor(jobs) as pool:
-        for n in pool.map(_render_chunk, chunks):
-            if progress:
-                progress(n)
+    process_map(_render_chunk, chunks, jobs, progress, weight=lambda c: len(c[3]))
 
 
 def _write_board(scn: Scenario, out: Path, force: bool, seed: int, progress) -> Path:
