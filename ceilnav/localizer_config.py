@@ -20,7 +20,8 @@ from dataclasses import replace
 import numpy as np
 
 from ceilnav.errors import FormatError
-from ceilnav.formats.validate import check_format, expect_number, load_yaml_mapping
+from ceilnav.formats.validate import (check_format, check_known_keys, expect_number,
+                                      load_yaml_mapping)
 from ceilnav.localizer import LocalizerConfig
 from ceilnav.odometry import OdometryNoise
 
@@ -43,9 +44,7 @@ def read_localizer_config(path, base: LocalizerConfig = LocalizerConfig()) -> Lo
     """LocalizerConfig from a settings file, starting from ``base``."""
     doc = load_yaml_mapping(path)
     check_format(doc, path, FORMAT)
-    unknown = sorted(set(doc) - set(KEYS) - {"format", "version"})
-    if unknown:
-        raise FormatError(path, unknown[0], f"one of {', '.join(KEYS)}", repr(unknown[0]))
+    check_known_keys(doc, path, KEYS)
     kw = {}
     pos = dict(positive=True)
     if "sigma_px" in doc:

@@ -23,7 +23,8 @@ from dataclasses import fields
 
 from ceilnav.detect.config import DetectorConfig
 from ceilnav.errors import FormatError
-from ceilnav.formats.validate import check_format, expect_number, load_yaml_mapping
+from ceilnav.formats.validate import (check_format, check_known_keys, expect_number,
+                                      load_yaml_mapping)
 
 FORMAT = "ceilnav.detector-config"
 _SCALARS = ("threshold_offset", "min_contrast", "max_residual_px", "min_edge_fraction",
@@ -36,9 +37,7 @@ def read_detector_config(path, camera=None) -> DetectorConfig:
     """DetectorConfig from a settings file; sizes in metres need the camera (with its h_m)."""
     doc = load_yaml_mapping(path)
     check_format(doc, path, FORMAT)
-    unknown = sorted(set(doc) - set(KEYS) - {"format", "version"})
-    if unknown:
-        raise FormatError(path, unknown[0], f"one of {', '.join(KEYS)}", repr(unknown[0]))
+    check_known_keys(doc, path, KEYS)
     kw = {}
     if "polarity" in doc:
         if doc["polarity"] not in ("dark", "bright", "auto"):

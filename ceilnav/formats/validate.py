@@ -139,6 +139,15 @@ def check_format(doc: dict, path, name: str, version: int = 1) -> None:
         raise FormatError(path, "version", f"version {version}", describe(ver))
 
 
+def check_known_keys(doc: dict, path, allowed) -> None:
+    """Settings files: every top-level key must be ``format``, ``version`` or one of ``allowed``
+    (a typo should not pass silently)."""
+    unknown = sorted(set(doc) - set(allowed) - {"format", "version"}, key=str)
+    if unknown:
+        raise FormatError(path, str(unknown[0]), f"one of {', '.join(allowed)}",
+                          repr(unknown[0]))
+
+
 # ------------------------------------------------------------------------------- typed values
 def expect_number(value, path, key: str, *, positive: bool = False,
                   nonnegative: bool = False, allow_null: bool = False) -> float | None:
