@@ -1,0 +1,197 @@
+"""Sparse robust Levenberg-Marquardt bundle adjustment over all robot poses and crosses.
+
+Cost (survey.solve.graph):  F(x) = sum_k rho(|r_k|) + 1/2 sum_e |S_e e_e|^2 + 1/2 sum_p |S_p e_p|^2
+with Huber's rho on the detections. Each iteration linearises every factor at once (vectorised,
+Camera.project's analytic pixel Jacobians), builds the sparse Jacobian J (rows: 3 per factor,
+columns: the free parameters) in one ``scipy.sparse`` call, reweights the robust rows (IRLS,
+``w = rho'(|r|)/|r|``, whose gradient ``J^T W r`` is the true gradient of F), and solves the damped
+normal equations ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` with a sparse LU factorisation
+(SuperLU, minimum-degree ordering on A^T + A, symmetric mode without pivoting; CHOLMOD is
+not available). A step is kept when F
+decreases (lambda / 10), else lambda * 10. Angles are updated additively and wrapped.
+
+Example (see tests/test_survey_solve.py for a whole drive):
+
+    res = solve_graph(camera, graph, poses0, lms0)
+    res.poses, res.landmarks, res.cost, res.iterations
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from ceilnav.angles import wrap_pi, wrap_quarter
+from ceilnav.camera import Camera
+from survey.solve.graph import Graph
+from survey.solve.residuals import (detection_residuals, huber_rho, huber_weight,
+                                    odometry_residuals, prior_residuals)
+
+
+@dataclass
+class BAResult:
+    poses: np.ndarray  # (N, 3)
+    landmarks: np.ndarray  # (M, 3)
+    cost: float
+    iterations: int
+    converged: bool
+    det_residuals: np.ndarray  # (K, 3) whitened, at the solution
+    history: list  # cost per iteration
+
+
+def total_cost(camera: Camera, g: Graph, poses, lms) -> float:
+    """F(x): the robust cost of the graph at poses (N, 3), crosses (M, 3)."""
+    r = detection_residuals(camera, poses, lms, g.det_pose, g.det_lm, g.det_uv, g.det_theta,
+                            g.det_sigma_px, g.det_sigma_theta, g.depth, jacobians=False)
+    f = float(huber_rho(np.linalg.norm(r, axis=1), g.huber_k).sum())
+    if len(g.odo_i):
+        e = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info, False)
+        f += 0.5 * float(np.sum(e * e))
+    if len(g.prior_lm):
+        e = prior_residuals(lms, g.prior_lm, g.prior_mean, g.prior_sqrt_info)
+        f += 0.5 * float(np.sum(e * e))
+    return f
+
+
+class _Linearizer:
+    """Sparse structure of J, built once; values refreshed per iteration."""
+
+    def __init__(self, g: Graph):
+        self.g = g
+        n3 = 3 * g.n_poses
+        K, E, P = g.n_detections, len(g.odo_i), len(g.prior_lm)
+        self.n_rows = 3 * (K + E + P)
+        rows, cols = [], []
+        # detections: 3 rows x (3 pose + 3 landmark) columns
+        base = 3 * np.arange(K)
+        pc = 3 * g.det_pose
+        lc = n3 + 3 * g.det_lm
+        rr = base[:, None, None] + np.arange(3)[None, :, None]  # (K, 3, 1)
+        cc = np.concatenate([pc[:, None] + np.arange(3), lc[:, None] + np.arange(3)], 1)  # (K, 6)
+        rows.append(np.broadcast_to(rr, (K, 3, 6)).ravel())
+        cols.append(np.broadcast_to(cc[:, None, :], (K, 3, 6)).ravel())
+        base = 3 * K + 3 * np.arange(E)
+        rr = base[:, None, None] + np.arange(3)[None, :, None]
+        cc = np.concatenate([3 * g.odo_i[:, None] + np.arange(3),
+                             3 * g.odo_j[:, None] + np.arange(3)], 1)
+        rows.append(np.broadcast_to(rr, (E, 3, 6)).ravel())
+        cols.append(np.broadcast_to(cc[:, None, :], (E, 3, 6)).ravel())
+        base = 3 * (K + E) + 3 * np.arange(P)
+        rr = base[:, None, None] + np.arange(3)[None, :, None]
+        cc = n3 + 3 * g.prior_lm[:, None] + np.arange(3)
+        rows.append(np.broadcast_to(rr, (P, 3, 3)).ravel())
+        cols.append(np.broadcast_to(cc[:, None, :], (P, 3, 3)).ravel())
+        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        self.free = g.free_params()
+        col_map = np.full(g.n_params, -1)
+        col_map[self.free] = np.arange(len(self.free))
+        cols = col_map[cols]
+        self.keep = cols >= 0
+        self.rows, self.cols = rows[self.keep], cols[self.keep]
+
+    def linearize(self, camera, poses, lms):
+        """(r (R,), J (R, F) csr, det_norms (K,), weights per row (R,))."""
+        g = self.g
+        rd, Jp, Jl = detection_residuals(camera, poses, lms, g.det_pose, g.det_lm, g.det_uv,
+                                         g.det_theta, g.det_sigma_px, g.det_sigma_theta, g.depth)
+        vals = [np.concatenate([Jp, Jl], 2).ravel()]
+        res = [rd.ravel()]
+        if len(g.odo_i):
+            ro, Ji, Jj = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info)
+            vals.append(np.concatenate([Ji, Jj], 2).ravel())
+            res.append(ro.ravel())
+        if len(g.prior_lm):
+            res.append(prior_residuals(lms, g.prior_lm, g.prior_mean, g.prior_sqrt_info).ravel())
+            vals.append(g.prior_sqrt_info.ravel())
+        data = np.concatenate(vals)[self.keep]
+        J = sp.csr_matrix((data, (self.rows, self.cols)), shape=(self.n_rows, len(self.free)))
+        norms = np.linalg.norm(rd, axis=1)
+        w = np.ones(self.n_rows)
+        w[:3 * g.n_detections] = np.repeat(huber_weight(norms, g.huber_k), 3)
+        return np.concatenate(res), J, norms, w
+
+
+def factorize(A):
+    """Sparse LU of a symmetric positive definite matrix: minimum degree on A^T + A, symmetric
+    mode, no pivoting (SPD needs none; 3x less fill than partial pivoting)."""
+    return splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                options=dict(SymmetricMode=True))
+
+
+def normal_equations(J, w):
+    """H = J^T W J (csc) for row weights w."""
+    Jw = sp.diags(w) @ J
+    return (J.T @ Jw).tocsc()
+
+
+def apply_step(g: Graph, poses, lms, dx_free, free):
+    dx = np.zeros(g.n_params)
+    dx[free] = dx_free
+    n3 = 3 * g.n_poses
+    p = poses + dx[:n3].reshape(-1, 3)
+    m = lms + dx[n3:].reshape(-1, 3)
+    p[:, 2] = wrap_pi(p[:, 2])
+    m[:, 2] = wrap_quarter(m[:, 2])
+    return p, m
+
+
+def solve_graph(camera: Camera, g: Graph, poses0, lms0, max_iterations: int = 50,
+                rel_tol: float = 1e-10, step_tol: float = 1e-9, lam0: float = 1e-5,
+                progress=None) -> BAResult:
+    """Minimise the graph's robust cost from poses0 (N, 3), lms0 (M, 3) (see the module doc).
+
+    Stops when the relative cost decrease falls below rel_tol or the largest step below step_tol
+    (metres / radians). ``progress(it, cost)`` is called per iteration.
+    """
+    poses, lms = np.array(poses0, float), np.array(lms0, float)
+    lin = _Linearizer(g)
+    free = lin.free
+    lam = lam0
+    cost = total_cost(camera, g, poses, lms)
+    history = [cost]
+    converged = False
+    it = 0
+    for it in range(1, max_iterations + 1):
+        r, J, _, w = lin.linearize(camera, poses, lms)
+        H = normal_equations(J, w)
+        grad = J.T @ (w * r)
+        d = H.diagonal().copy()
+        d = np.maximum(d, 1e-12 * max(d.max(), 1.0))
+        improved = False
+        for _ in range(12):
+            A = (H + sp.diags(lam * d)).tocsc()
+            step = -factorize(A).solve(grad)
+            p_new, m_new = apply_step(g, poses, lms, step, free)
+            c_new = total_cost(camera, g, p_new, m_new)
+            if c_new < cost:
+                improved = True
+                break
+            lam *= 10.0
+        if not improved:
+            converged = True  # no descent possible at machine precision
+            break
+        rel = (cost - c_new) / max(cost, 1e-300)
+        poses, lms, cost = p_new, m_new, c_new
+        history.append(cost)
+        lam = max(lam / 10.0, 1e-12)
+        if progress:
+            progress(it, cost)
+        if rel < rel_tol or np.abs(step).max() < step_tol:
+            converged = True
+            break
+    rd = detection_residuals(camera, poses, lms, g.det_pose, g.det_lm, g.det_uv, g.det_theta,
+                             g.det_sigma_px, g.det_sigma_theta, g.depth, jacobians=False)
+    return BAResult(poses, lms, cost, it, converged, rd, history)
+
+
+def information_matrix(camera: Camera, g: Graph, poses, lms):
+    """The Gauss-Newton information J^T W J (csc) over the free parameters, and their indices.
+
+    W holds the robust weights at the solution, so down-weighted detections count as such.
+    """
+    lin = _Linearizer(g)
+    r, J, _, w = lin.linearize(camera, poses, lms)
+    return normal_equations(J, w), lin.free

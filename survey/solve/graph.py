@@ -1,0 +1,113 @@
+"""The survey's factor graph: robot poses and crosses, linked by detections, odometry and priors.
+
+Variables: robot poses ``T_world_robot[i] = (x, y, theta)`` (N, 3) and crosses
+``m[j] = (x_m, y_m, theta_m)`` (M, 3), stacked as ``[poses.ravel(), crosses.ravel()]``.
+
+Factors (all residuals whitened, so the cost is a plain sum of squares, robust where stated):
+
+- detection k of cross j from pose i, through the one measurement model ``Camera.project``:
+  ``r_k = [(q(x_i, m_j) - q_k) / sigma_px, quarter_diff(theta_i(x_i, m_j), theta_k) / sigma_theta]``
+  (3,), with the Huber loss on ``|r_k|``;
+- odometry between consecutive frames i -> i', motion ``d = relative_motion(odo_i, odo_i')``:
+  ``e = [R(theta_i)^T (t_i' - t_i) - d_xy, wrap_pi(theta_i' - theta_i - d_theta)]`` whitened by
+  ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.odometry.OdometryNoise.covariance``), squared loss;
+- priors on crosses (anchors, existing maps): ``S (m_j - mu)``, theta wrapped modulo pi/2.
+
+Example:
+    >>> g = Graph.empty(2, 1)
+    >>> g.n_poses, g.n_landmarks, g.n_detections
+    (2, 1, 0)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ceilnav.odometry import OdometryNoise, relative_motion
+
+
+@dataclass
+class Graph:
+    """Factor graph arrays. K detections, E odometry factors, P priors.
+
+    det_pose (K,), det_lm (K,): variable indices; det_uv (K, 2) px; det_theta (K,) rad;
+    det_sigma_px (K,); det_sigma_theta (K,).
+    odo_i, odo_j (E,); odo_delta (E, 3) motion in frame i; odo_sqrt_info (E, 3, 3).
+    prior_lm (P,); prior_mean (P, 3); prior_sqrt_info (P, 3, 3).
+    fixed_pose (N,) bool, fixed_lm (M,) bool: variables held at their value (the gauge).
+    depth (M,) ceiling depth of each cross above the optical centre, or None for h_m.
+    huber_k: Huber threshold on the whitened detection residual norm.
+    """
+
+    n_poses: int
+    n_landmarks: int
+    det_pose: np.ndarray
+    det_lm: np.ndarray
+    det_uv: np.ndarray
+    det_theta: np.ndarray
+    det_sigma_px: np.ndarray
+    det_sigma_theta: np.ndarray
+    odo_i: np.ndarray
+    odo_j: np.ndarray
+    odo_delta: np.ndarray
+    odo_sqrt_info: np.ndarray
+    prior_lm: np.ndarray
+    prior_mean: np.ndarray
+    prior_sqrt_info: np.ndarray
+    fixed_pose: np.ndarray
+    fixed_lm: np.ndarray
+    depth: np.ndarray | None = None
+    huber_k: float = 3.0
+
+    @classmethod
+    def empty(cls, n_poses: int, n_landmarks: int) -> "Graph":
+        z = np.zeros(0, int)
+        return cls(n_poses, n_landmarks, z, z, np.zeros((0, 2)), np.zeros(0), np.zeros(0),
+                   np.zeros(0), z, z, np.zeros((0, 3)), np.zeros((0, 3, 3)), z, np.zeros((0, 3)),
+                   np.zeros((0, 3, 3)), np.zeros(n_poses, bool), np.zeros(n_landmarks, bool))
+
+    @property
+    def n_detections(self) -> int:
+        return len(self.det_pose)
+
+    @property
+    def n_params(self) -> int:
+        return 3 * (self.n_poses + self.n_landmarks)
+
+    def free_params(self) -> np.ndarray:
+        """Indices of the parameters that move (not fixed by the gauge)."""
+        fixed = np.r_[np.repeat(self.fixed_pose, 3), np.repeat(self.fixed_lm, 3)]
+        return np.flatnonzero(~fixed)
+
+    def with_detections(self, keep) -> "Graph":
+        """A copy keeping only the detections ``keep`` (bool mask or indices)."""
+        return replace(self, det_pose=self.det_pose[keep], det_lm=self.det_lm[keep],
+                       det_uv=self.det_uv[keep], det_theta=self.det_theta[keep],
+                       det_sigma_px=self.det_sigma_px[keep],
+                       det_sigma_theta=self.det_sigma_theta[keep])
+
+
+def sqrt_information(cov) -> np.ndarray:
+    """(E, 3, 3) S with S^T S = cov^-1 (upper triangular: the transposed Cholesky of the inverse)."""
+    info = np.linalg.inv(cov)
+    info = 0.5 * (info + np.swapaxes(info, 1, 2))
+    return np.swapaxes(np.linalg.cholesky(info), 1, 2)
+
+
+def odometry_factors(odo, noise: OdometryNoise, inflate: float = 1.0, pairs=None):
+    """Odometry factors between consecutive frames from odometry poses ``odo`` (N, 3).
+
+    Returns (i (E,), j (E,), delta (E, 3), sqrt_info (E, 3, 3)); the covariance of each motion is
+    the noise model's ``Q(delta)`` times ``inflate``.
+    """
+    odo = np.asarray(odo, float)
+    if pairs is None:
+        i = np.arange(len(odo) - 1)
+        j = i + 1
+    else:
+        i, j = np.asarray(pairs[0], int), np.asarray(pairs[1], int)
+    delta = np.array([relative_motion(odo[a], odo[b]) for a, b in zip(i, j)]).reshape(-1, 3)
+    cov = np.array([noise.covariance(d) for d in delta]).reshape(-1, 3, 3) * inflate
+    return i, j, delta, sqrt_information(cov) if len(delta) else np.zeros((0, 3, 3))
