@@ -8,6 +8,7 @@ import click
 from tqdm import tqdm
 
 from cli.common import force_option, user_errors
+from cli.survey_solve_cmd import solve
 
 
 @click.group(help="Survey a building's identical ceiling crosses (x, y, theta) by bundle "
@@ -57,7 +58,7 @@ def simulate(scenario, outdir, seed, fps, mirrored, jobs, force):
     click.echo(f"{scenario}: {total} frames -> {outdir}/ (truth in {outdir}/truth/)")
 
 
-main.add_command(__import__("cli.survey_solve_cmd", fromlist=["solve"]).solve)
+main.add_command(solve)
 
 
 @main.command(help="Detect the crosses in every frame of a drive (in parallel, with progress) "
