@@ -18,23 +18,23 @@ def main():
     pass
 
 
-@main.command(help="Run the main job on a built-in simulated building and print its accuracy "
-                   "against the simulator's truth.")
+@main.command(help="The commissioning workflow on a built-in simulated building: calib ceiling "
+                   "on a bay, survey solve of the building with that calibration, localize of a "
+                   "fresh drive with a kidnapping; prints the accuracy against the truth.")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("demo-out"),
               show_default=True, help="Folder for the files the demo writes.")
 @click.option("--seed", type=int, default=0, show_default=True)
 @force_option
 @user_errors
 def demo(out, seed, force):
-    from survey.demo import run_demo
+    from cli.demo import run_demo
 
     if out.exists() and any(out.iterdir()) and not force:
-        click.echo(f"{out} exists: rerunning with --force overwrites it", err=True)
-        force = True  # the demo's own folder: rerunning it is the point
-    with tqdm(desc="localize", unit="frame", disable=None) as bar:
-        res = run_demo(out, seed=seed, force=force, progress=bar.update)
+        click.echo(f"{out} exists: the demo rewrites its own folder", err=True)
+        force = True
+    res = run_demo(out, seed=seed, force=force)
     click.echo(res.table())
-    click.echo(f"files: {out}/ (map.yaml, calib.yaml, drive/, detections.csv, poses.csv)")
+    click.echo(f"files: {out}/ (calib.yaml, map.yaml, poses.csv, survey-drive/, run-drive/)")
 
 
 @main.command(help="Write a simulated drive folder (rendered images, odometry) and its truth, "

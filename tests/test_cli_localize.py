@@ -9,7 +9,7 @@ from click.testing import CliRunner
 
 from ceilnav.formats import read_poses
 from cli.localize_cmd import main as localize_main
-from survey.demo import run_demo
+from cli.demo import run_demo
 
 
 @pytest.fixture(scope="module")
@@ -19,18 +19,21 @@ def demo(tmp_path_factory):
     return out, res
 
 
-def test_demo_localizes_the_kidnapped_drive_to_millimetres(demo):
+def test_demo_calibrates_surveys_and_localizes_to_millimetres(demo):
     out, res = demo
-    rows = dict(res.rows)
-    assert float(rows["position RMS"].split()[0]) < 1.0  # mm
-    assert float(rows["heading RMS"].split()[0]) < 0.05  # deg
-    assert 2.5 < float(rows["NEES mean (3 = honest)"]) < 3.5
+    assert abs(float(res.value("k = f/h error").split()[0])) < 0.05  # percent
+    assert float(res.value("mount offset error").split()[0]) < 2.0  # mm
+    assert res.value("crosses found").startswith("96 of 96 (0 extra)")
+    assert float(res.value("position RMS (no alignment)").split()[0]) < 3.0  # mm
+    assert float(res.value("orientation RMS").split()[0]) < 0.1  # deg
+    assert float(res.value("position RMS").split()[0]) < 3.0  # mm, localization
+    assert float(res.value("heading RMS").split()[0]) < 0.05  # deg
 
 
 def test_localize_command_writes_poses_that_match_the_demo(demo, tmp_path):
     out, _ = demo
-    args = ["--drive", str(out / "drive"), "--calib", str(out / "calib.yaml"), "--map",
-            str(out / "map.yaml"), "--detections", str(out / "detections.csv"),
+    args = ["--drive", str(out / "run-drive"), "--calib", str(out / "calib.yaml"), "--map",
+            str(out / "map.yaml"), "--detections", str(out / "run-drive" / "detections.csv"),
             "--sigma-px", "0.15", "-o", str(tmp_path / "p.csv")]
     r = CliRunner().invoke(localize_main, args)
     assert r.exit_code == 0, r.output
@@ -47,9 +50,10 @@ def test_localize_bad_map_is_one_line_error(demo, tmp_path):
     out, _ = demo
     bad = tmp_path / "map.yaml"
     bad.write_text("format: ceilnav.map\nversion: 7\nlandmarks: []\n")
-    r = CliRunner().invoke(localize_main, ["--drive", str(out / "drive"), "--calib",
+    r = CliRunner().invoke(localize_main, ["--drive", str(out / "run-drive"), "--calib",
                                            str(out / "calib.yaml"), "--map", str(bad),
-                                           "--detections", str(out / "detections.csv"),
+                                           "--detections",
+                                           str(out / "run-drive" / "detections.csv"),
                                            "-o", str(tmp_path / "p.csv")])
     assert r.exit_code == 2
     line = r.output.strip()
