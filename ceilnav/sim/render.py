@@ -135,7 +135,7 @@ def _footprint(H, size, margin=8.0):
     corners = np.array([[-margin, -margin, 1], [w + margin, -margin, 1],
                         [w + margin, h + margin, 1], [-margin, h + margin, 1]], float)
     p = corners @ np.linalg.inv(H).T
-    if np.any(p[:, 2] * np.sign(np.linalg.det(H)) <= 0):
+    if np.any(p[:, 2] <= 0):  # H^-1 (u, v, 1) = (X, Y, 1) / w with w > 0 in front of the camera
         return None
     xy = p[:, :2] / p[:, 2:]
     return np.r_[xy.min(0), xy.max(0)]
