@@ -284,11 +284,12 @@ class Localizer:
         H = P0_inv + np.einsum("nij,njk->ik", JtW, J)
         g = np.einsum("nij,nj->i", JtW, r)
         step = np.linalg.solve(H, g)
-        # innovation log-likelihood N(r; 0, J P0 J^T + R), by the matrix inversion and
-        # determinant lemmas, all in 3x3 blocks
-        maha = np.einsum("ni,nij,nj->", r, W, r) - g @ step
-        logdet = logdet_R + math.log(np.linalg.det(H)) + math.log(np.linalg.det(P0))
-        tr.log_w += -0.5 * (maha + logdet)
+        if len(self.tracks) > 1:  # weights only matter between rivals
+            # innovation log-likelihood N(r; 0, J P0 J^T + R), by the matrix inversion and
+            # determinant lemmas, all in 3x3 blocks
+            maha = np.einsum("ni,nij,nj->", r, W, r) - g @ step
+            logdet = logdet_R + math.log(np.linalg.det(H)) + math.log(np.linalg.det(P0))
+            tr.log_w += -0.5 * (maha + logdet)
         prior = tr.pose
         x = prior - step
         for _ in range(cfg.iterations - 1):
