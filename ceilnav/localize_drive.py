@@ -37,12 +37,15 @@ class DriveLocalization:
 
 def make_localizer(calib: Calibration, lmap: Map,
                    config: LocalizerConfig = LocalizerConfig()) -> Localizer:
-    """The runtime localizer for a calibration and a map (the map's covariances are used)."""
+    """The runtime localizer for a calibration and a map; the map's covariances and the
+    calibration's mount sigmas go into the reported covariances."""
     if len(lmap) == 0:
         raise CeilnavError("the map has no crosses: nothing to localize against")
     cov = lmap.cov if np.any(np.isfinite(lmap.cov)) else None
+    sd = [calib.sigmas.get(k) for k in ("mount.x", "mount.y", "mount.theta")]
+    mount_cov = np.diag([0.0 if v is None else float(v) ** 2 for v in sd]) if any(sd) else None
     try:
-        return Localizer(lmap.xyt, calib.camera, lmap.z, cov, config)
+        return Localizer(lmap.xyt, calib.camera, lmap.z, cov, config, mount_cov=mount_cov)
     except ValueError as e:  # e.g. crosses with heights but no camera height
         raise CeilnavError(f"map and calibration do not fit together: {e}") from None
 

@@ -38,6 +38,10 @@ Detections that carry their own centre sigma (the detector's ``sigma_px``) are f
 slow robot sees each cross from almost the same place frame after frame, so the errors are
 correlated in time and do not average out as independent noise would. With the floor at 0.08 px
 the NEES on the simulated calibration bay averages 3.2 (0.02 px: 31; 0.05 px: 7.1).
+
+The reported covariance adds what filtering cannot average away: the pose error that the map's
+own errors cause in a single frame (a cross is wrong by the same amount every time it is seen)
+and, given ``mount_cov``, the calibration's mount uncertainty.
 """
 
 from __future__ import annotations
@@ -90,6 +94,7 @@ class Track:
     cov: np.ndarray
     log_w: float = 0.0
     bad_frames: int = 0
+    map_term: np.ndarray | None = None  # (3, 3) pose error from the map's errors (see _update)
 
 
 @dataclass
@@ -125,7 +130,7 @@ class Localizer:
     """
 
     def __init__(self, map_xyt, camera: Camera, map_z=None, map_cov=None,
-                 config: LocalizerConfig = LocalizerConfig()):
+                 config: LocalizerConfig = LocalizerConfig(), mount_cov=None):
         self.xyt = np.asarray(map_xyt, float)
         self.camera, self.config = camera, config
         m = len(self.xyt)
@@ -148,6 +153,8 @@ class Localizer:
         self.gate = chi2.ppf(1 - config.gate_p, 3)
         self._unmatched_penalty = 0.5 * self.gate
         self._reach = footprint_diameter(camera, float(self.depth.max()))
+        # (3, 3) covariance of the calibrated mount (x, y, theta); None: exact
+        self.mount_cov = None if mount_cov is None else np.asarray(mount_cov, float)
         self.tracks: list[Track] = []
         self._last_odom = None
 
@@ -304,7 +311,42 @@ class Localizer:
             x = x - step
         x[2] = wrap_pi(x[2])
         tr.pose, tr.cov = x, np.linalg.inv(H)
+        if self._has_map_cov:
+            tr.map_term = self._map_term(x, j, J, W)
         return len(rows), k, j
+
+    def _map_term(self, pose, j, J, W) -> np.ndarray:
+        """The pose error (3, 3) that this frame's map errors alone would cause.
+
+        The filter treats each frame's map error as new noise, but a cross's surveyed position is
+        wrong by the same amount in every frame that sees it, so the filter's averaging over
+        frames does not remove it. The reported covariance adds it back, as a consider term:
+        ``A^-1 (sum J^T W M W J) A^-1`` with ``A = sum J^T W J`` and M the map's covariance
+        in the residual's frame (single-frame solve, map errors as the only error).
+        """
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        Rt = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        M = Rt @ self.map_cov[j] @ Rt.T  # (K, 3, 3)
+        JtW = np.einsum("nji,njk->nik", J, W)
+        A = np.einsum("nij,njk->ik", JtW, J)
+        B = np.einsum("nij,njk,nlk->il", JtW, M, JtW)
+        try:
+            Ai = np.linalg.inv(A)
+        except np.linalg.LinAlgError:
+            return np.zeros((3, 3))
+        return Ai @ B @ Ai
+
+    def _mount_term(self, pose) -> np.ndarray:
+        """The pose error (3, 3) from the calibration's mount uncertainty.
+
+        The crosses fix the camera; the robot pose is the camera pose less the mount:
+        ``theta_r = theta_c - m_theta``, ``xy_r = xy_c - R(theta_r) m_xy``, so
+        ``J = [[-R, R (-m_y, m_x)^T], [0, 0, -1]]`` and the term is ``J mount_cov J^T``.
+        """
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        mx, my = self.camera.mount.x, self.camera.mount.y
+        J = np.array([[-c, s, c * -my - s * mx], [-s, -c, s * -my + c * mx], [0.0, 0.0, -1.0]])
+        return J @ self.mount_cov @ J.T
 
     def _adopt(self, res):
         """Replace the hypotheses by global localization's, weighted by their probabilities."""
@@ -347,7 +389,10 @@ class Localizer:
         if np.sqrt(max(best.cov[0, 0], best.cov[1, 1])) > cfg.lost_sigma_xy or best.bad_frames:
             status = "lost"
         hyps = [(tr.pose.copy(), float(pr)) for tr, pr in zip(self.tracks, probs)]
-        return LocalizerOutput(t, status, best.pose.copy(), best.cov.copy(), k, n_matched,
+        cov = best.cov if best.map_term is None else best.cov + best.map_term
+        if self.mount_cov is not None:
+            cov = cov + self._mount_term(best.pose)
+        return LocalizerOutput(t, status, best.pose.copy(), cov.copy(), k, n_matched,
                                len(self.tracks), event, hyps)
 
 

@@ -33,7 +33,7 @@ from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import DriveBuilder, lawnmower
 from ceilnav.sim.world import jittered_grid
-from survey.solve import solve_survey
+from survey.solve import SurveyOptions, solve_survey
 
 FPS = 5.0
 SIGMA_PX, SIGMA_THETA = 0.15, np.radians(0.3)
@@ -105,7 +105,8 @@ def run_demo(out, seed: int = 0, force: bool = False) -> DemoResult:
     anchors = Map.from_arrays(xyt[corners], ids=[f"A{j}" for j in range(3)])
     t = np.arange(len(truth)) / FPS
     _write_detection_drive(out / "survey-drive", t, odo, det, force)
-    sv = solve_survey(odo, cam, det.frame, det.uv, det.theta, frame_times=t, anchors=anchors)
+    sv = solve_survey(odo, cam, det.frame, det.uv, det.theta, frame_times=t, anchors=anchors,
+                      options=SurveyOptions(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA))
     write_map(out / "map.yaml", sv.map, force=force, extra={"notes": "ceilnav demo: survey solve"})
     res.timings.append(("survey solve", time.perf_counter() - t0))
     res.rows += _map_accuracy(sv.map, xyt)
@@ -163,9 +164,7 @@ def _pose_accuracy(loc, truth, kf) -> list:
              f"{(st == 'lost').sum()} lost)"),
             ("localize", "position RMS", f"{1e3 * np.sqrt(np.mean(np.sum(e[:, :2] ** 2, 1))):.2f} mm"),
             ("localize", "heading RMS", f"{np.degrees(np.sqrt(np.mean(e[:, 2] ** 2))):.3f} deg"),
-            ("localize", "NEES mean",
-             f"{nees.mean():.1f} (3 would be honest; the localizer does not yet carry the "
-             "calibration's and the map's own errors)"),
+            ("localize", "NEES mean (3 = honest)", f"{nees.mean():.2f}"),
             ("localize", "kidnapped at frame",
              f"{kf}; back within 5 mm after {back[0] if len(back) else '-'} frames")]
 

@@ -28,6 +28,8 @@ def test_demo_calibrates_surveys_and_localizes_to_millimetres(demo):
     assert float(res.value("orientation RMS").split()[0]) < 0.1  # deg
     assert float(res.value("position RMS").split()[0]) < 3.0  # mm, localization
     assert float(res.value("heading RMS").split()[0]) < 0.05  # deg
+    # the reported covariance carries the map's and the calibration's own errors
+    assert 1.5 < float(res.value("NEES mean (3 = honest)")) < 5.0
 
 
 def test_localize_command_writes_poses_that_match_the_demo(demo, tmp_path):
