@@ -105,6 +105,10 @@ def check_calibration(drive: Drive, calib: Calibration, known_map: Map, detectio
         config = replace(config, **kw)
     loc = localize_drive(drive, calib, known_map, detections, config, progress)
     poses = loc.poses
+    # the filter's own covariances: the map's and the mount's errors are biases that cancel in
+    # frame-to-frame increments, so the reported covariance's terms for them do not apply here
+    filter_cov = np.array([np.full((3, 3), np.nan) if o.filter_cov is None else o.filter_cov
+                           for o in loc.outputs])
     cam = calib.camera
     st = np.array(poses.status)
     n = len(st)
@@ -144,7 +148,7 @@ def check_calibration(drive: Drive, calib: Calibration, known_map: Map, detectio
             c, s = np.cos(a[2]), np.sin(a[2])
             Ja = np.array([[-c, -s, inc[1]], [s, -c, -inc[0]], [0, 0, -1.0]])
             Jb = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1.0]])
-            Ca, Cb = poses.cov[i], poses.cov[i + 1]
+            Ca, Cb = filter_cov[i], filter_cov[i + 1]
             if not (np.all(np.isfinite(Ca)) and np.all(np.isfinite(Cb))):
                 continue
             C = Ja @ Ca @ Ja.T + Jb @ Cb @ Jb.T + noise.covariance(d)

@@ -110,6 +110,7 @@ class LocalizerOutput:
     n_hypotheses: int = 0
     event: str = ""  # 'relocalized' when global localization replaced the hypotheses
     hypotheses: list = field(default_factory=list)  # [(pose, probability)] best first
+    filter_cov: np.ndarray | None = None  # (3, 3) the filter's own, without the bias terms
 
 
 class Localizer:
@@ -393,7 +394,7 @@ class Localizer:
         if self.mount_cov is not None:
             cov = cov + self._mount_term(best.pose)
         return LocalizerOutput(t, status, best.pose.copy(), cov.copy(), k, n_matched,
-                               len(self.tracks), event, hyps)
+                               len(self.tracks), event, hyps, best.cov.copy())
 
 
 def _inverse_and_logdet(R, general: bool):
