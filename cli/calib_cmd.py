@@ -115,20 +115,11 @@ def _read_intrinsics(path):
 
 
 def _detections(drive, path):
-    from ceilnav.errors import CeilnavError
+    """The detections CSV when given, else the cross detector over the drive's images."""
     from ceilnav.formats import read_detections
+    from cli.common import detect_with_progress
 
-    if path:
-        return read_detections(path)
-    try:
-        from ceilnav.detect.drive import detect_drive
-    except ImportError:
-        raise CeilnavError("no detector available (ceilnav.detect.drive is missing): pass "
-                           "--detections det.csv") from None
-    from tqdm import tqdm
-
-    with tqdm(total=len(drive), desc="detecting crosses", leave=False) as bar:
-        return detect_drive(drive, calib=None, progress=bar.update)
+    return read_detections(path) if path else detect_with_progress(drive)
 
 
 @main.command("ceiling")

@@ -12,6 +12,7 @@ from tqdm import tqdm
 from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
 from ceilnav.formats.atomic import check_writable
 from ceilnav.localize_drive import localize_drive, with_detection_noise
+from ceilnav.localizer import LocalizerConfig
 from ceilnav.localizer_config import config_to_dict, read_localizer_config
 from cli.common import detect_with_progress, force_option, user_errors
 
@@ -38,7 +39,6 @@ from cli.common import detect_with_progress, force_option, user_errors
 def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
          sigma_px, print_config, force):
     config = read_localizer_config(config_path) if config_path else None
-    from ceilnav.localizer import LocalizerConfig
     config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
     if print_config:
         click.echo(yaml.safe_dump(config_to_dict(config), sort_keys=False), nl=False)

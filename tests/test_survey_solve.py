@@ -282,16 +282,3 @@ def test_cli_writes_map_poses_and_report(tmp_path):
         assert (tmp_path / "report" / name).exists()
     r = CliRunner().invoke(main, args)  # the outputs exist now
     assert r.exit_code == 2 and "--force" in r.output
-
-
-def test_without_a_detector_the_error_asks_for_detections(monkeypatch):
-    import importlib.util
-
-    from ceilnav.errors import CeilnavError
-    from survey.solve.drive import detect_or_fail
-
-    real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec",
-                        lambda name, *a: None if name == "ceilnav.detect.drive" else real(name, *a))
-    with pytest.raises(CeilnavError, match="pass --detections"):
-        detect_or_fail(None, None)

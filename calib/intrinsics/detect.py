@@ -17,10 +17,6 @@ Example:
 
 from __future__ import annotations
 
-import multiprocessing
-import os
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 import cv2
@@ -29,6 +25,7 @@ from tqdm import tqdm
 
 from calib.intrinsics.board import BoardSpec
 from ceilnav.errors import CeilnavError
+from ceilnav.parallel import process_map
 
 MIN_CHARUCO_CORNERS = 8  # a partial charuco view needs this many corners to be used
 
@@ -106,20 +103,9 @@ def detect_images(paths, board: BoardSpec, jobs: int = 2, progress: bool = True)
     """Detect the board in every image (``jobs`` worker processes); all images must share one size."""
     paths = [str(p) for p in paths]
     work = [(p, board) for p in paths]
-    bar = dict(total=len(paths), desc="detecting board", unit="image", disable=not progress)
-    results = None
-    if jobs > 1 and len(paths) > 1:
-        # spawn, never fork a process that may hold threads (a script calling this with jobs > 1
-        # needs the usual ``if __name__ == "__main__":`` guard)
-        ctx = multiprocessing.get_context("spawn")
-        try:
-            with ProcessPoolExecutor(min(jobs, len(paths), os.cpu_count() or 1),
-                                     mp_context=ctx) as pool:
-                results = list(tqdm(pool.map(_detect_path, work, chunksize=2), **bar))
-        except BrokenProcessPool:
-            results = None  # the workers could not start: detect in this process instead
-    if results is None:
-        results = [_detect_path(w) for w in tqdm(work, **bar)]
+    with tqdm(total=len(paths), desc="detecting board", unit="image",
+              disable=not progress) as bar:
+        results = process_map(_detect_path, work, jobs, bar.update)
     out = Detections()
     for path, size, q in results:
         if size is not None and out.image_size is not None and size != out.image_size:

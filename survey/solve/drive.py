@@ -7,23 +7,12 @@ Example:
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 
 from ceilnav.errors import CeilnavError
+from ceilnav.detect.drive import detect_drive
 from ceilnav.formats import Calibration, Detections, Drive, Map
 from survey.solve.solve import SurveyOptions, SurveyResult, solve_survey
-
-
-def detect_or_fail(drive: Drive, calib: Calibration) -> Detections:
-    """Detections of a drive by ``ceilnav.detect.drive.detect_drive``, when that exists."""
-    if importlib.util.find_spec("ceilnav.detect.drive") is None:
-        raise CeilnavError("no drive detector in this ceilnav (ceilnav.detect.drive); "
-                           "pass --detections det.csv")
-    from ceilnav.detect.drive import detect_drive
-
-    return detect_drive(drive, calib)
 
 
 def solve_drive(drive: Drive, calib: Calibration, detections: Detections | None = None,
@@ -34,7 +23,7 @@ def solve_drive(drive: Drive, calib: Calibration, detections: Detections | None 
     if drive.odometry is None:
         raise CeilnavError(f"{drive.folder}: survey solve needs wheel odometry (odometry.csv)")
     if detections is None:
-        detections = detect_or_fail(drive, calib)
+        detections = detect_drive(drive, calib)
     odo = drive.odometry_at(drive.frame_times)
     rows = detections.group_by_frame(drive.frame_times)
     frame = np.empty(len(detections), int)
