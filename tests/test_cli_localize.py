@@ -13,10 +13,8 @@ from cli.demo import run_demo
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    res = run_demo(out, seed=1)
-    return out, res
+def demo(demo_run):
+    return demo_run
 
 
 def test_demo_calibrates_surveys_and_localizes_to_millimetres(demo):
