@@ -10,10 +10,11 @@ drives of about 1,000, 10,000 and 50,000 frames; detections simulated directly t
 2. ceilnav's bundle adjustment (survey.solve.ba.solve_graph) alone on the final graph from the
    front end's initial values: time, LM iterations, peak memory (tracemalloc, in a second run),
    then the landmark covariances (Schur complement);
-3. GTSAM's Levenberg-Marquardt on the *same* graph from the same initial values: the same
-   variables (additive x, y, theta vectors; the first pose held fixed), the same residuals
-   (``gtsam.CustomFactor`` calling ceilnav's own residual functions and Jacobians, Huber on the
-   detections via ``noiseModel.Robust``); both optima are evaluated with ceilnav's cost.
+3. GTSAM's Levenberg-Marquardt against ceilnav's, both with squared loss, on the same graph
+   expressed in GTSAM's built-in C++ factors (``gtsam_graph``: Pose2 variables,
+   BetweenFactorPose2 for detections and odometry, valid for the undistorted, untilted camera
+   used here). GTSAM's between error (Logmap) equals ceilnav's residuals only to first order, so
+   each optimum is evaluated under both costs (``compare_gtsam``).
 
 Run:  uv run --group bench python benchmarks/bench_survey.py [--quick] [--json out.json]
       [--gtsam-max-frames 12000]
@@ -27,9 +28,14 @@ import json
 import resource
 import time
 import tracemalloc
+from dataclasses import replace
+
 import numpy as np
 
+from ceilnav import se2
+from ceilnav.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
 from ceilnav.camera import Camera, Mount
+from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
@@ -41,11 +47,10 @@ from survey.solve import SurveyOptions, solve_survey
 from survey.solve.align import _procrustes, _transform_xyt
 from survey.solve.ba import information_matrix, solve_graph, total_cost
 from survey.solve.graph import Graph
-from survey.solve.residuals import detection_residuals, odometry_residuals
 from survey.solve.solve import _marginals
 
-CAM = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
-             (640, 480), mount=Mount(0.1, 0.02, 0.3), h_m=2.5)
+# undistorted and untilted, so that GTSAM's built-in factors express the same graph (gtsam_graph)
+CAM = Camera.pinhole(600.0, 320.0, 240.0, (640, 480), mount=Mount(0.1, 0.02, 0.3), h_m=2.5)
 SIGMA_PX, SIGMA_TH = 0.2, np.radians(0.3)
 NOISE = OdometryNoise()
 SIZES = [(1000, 50), (10000, 500), (50000, 2000)]
@@ -69,71 +74,76 @@ def simulate(n_frames, n_crosses, seed=0):
     return xyt, truth, odo, det
 
 
-def gtsam_solve(g: Graph, poses0, lms0, max_iterations=100):
-    """GTSAM LM on the same graph: CustomFactors around ceilnav's residual functions."""
+def gtsam_graph(g: Graph, cam: Camera, poses0, lms0):
+    """The same factor graph in GTSAM's built-in C++ factors, and its initial Values.
+
+    Requires an undistorted, untilted camera at depth h (``cam``): there the pixel of a cross is
+    ``q = c + k A (p_robot - mount)`` with ``k = f / h`` and A a rotation or reflection, so the
+    pixel residual is ``k`` times the robot-frame residual ``R(theta_i)^T (m - t_i) - p_k``
+    (``p_k`` the detection's ceiling point, ``Camera.unproject``), and ceilnav's detection cost
+    is that of a position residual with sigma ``sigma_px / k`` plus the angle residual
+    ``theta_m - theta_i - phi_k`` (modulo pi/2, resolved here to the branch nearest the initial
+    values, as ceilnav's wrap does at every evaluation).
+
+    Robot poses and crosses are ``Pose2``; detections and odometry are ``BetweenFactorPose2``.
+    GTSAM's between error is ``Logmap(d^-1 T_i^-1 T_j)``, not ceilnav's
+    ``[R_i^T (t_j - t_i) - d_xy, wrap(theta_j - theta_i - d_theta)]``: the two agree to first
+    order (``d^-1 T_i^-1 T_j = (R(d_theta)^T e_xy, e_theta)``; Logmap's ``V(e_theta)^-1`` then
+    rotates the translation by ``e_theta / 2`` and scales it by ``1 + O(e_theta^2)``). The noise
+    models are chosen so that the whitened errors agree to that order: detections isotropic
+    ``(sigma_px / k, sigma_px / k, sigma_theta)``; odometry ``SqrtInformation(S diag(R(d_theta), 1))``
+    with ceilnav's ``S``. No robust loss on either side (Huber cannot be matched once position and
+    angle are split, and the verified graph has no outliers). The first pose: NonlinearEquality.
+    """
     import gtsam
 
+    if cam.lensmodel != "LENSMODEL_PINHOLE":
+        raise ValueError("the GTSAM graph needs an undistorted camera")
     n = g.n_poses
-    P = lambda i: i  # noqa: E731
-    L = lambda j: n + j  # noqa: E731
+    k_px = float(cam.intrinsics[0]) / cam.h_m
+    obs = planar_obs(cam, cam.unproject(g.det_uv, g.det_theta), g.det_sigma_px, g.det_sigma_theta)
     graph = gtsam.NonlinearFactorGraph()
-    huber = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(g.huber_k),
-                                           gtsam.noiseModel.Unit.Create(3))
-    unit = gtsam.noiseModel.Unit.Create(3)
-    fixed0 = np.array(poses0[0], float)
-
-    def det_factor(k):
-        i, j = int(g.det_pose[k]), int(g.det_lm[k])
-        args = (np.array([0]), np.array([0]), g.det_uv[k:k + 1], g.det_theta[k:k + 1],
-                g.det_sigma_px[k:k + 1], g.det_sigma_theta[k:k + 1])
-        pose_fixed = g.fixed_pose[i]
-
-        def err(this, v, H):
-            pose = fixed0 if pose_fixed else v.atVector(P(i))
-            lm = v.atVector(L(j))
-            if H is None:
-                return detection_residuals(CAM, pose[None], lm[None], *args, jacobians=False)[0]
-            r, Jp, Jl = detection_residuals(CAM, pose[None], lm[None], *args)
-            if pose_fixed:
-                H[0] = Jl[0]
-            else:
-                H[0], H[1] = Jp[0], Jl[0]
-            return r[0]
-
-        keys = [L(j)] if pose_fixed else [P(i), L(j)]
-        return gtsam.CustomFactor(huber, keys, err)
-
-    def odo_factor(e):
-        i, j = int(g.odo_i[e]), int(g.odo_j[e])
-        d, S = g.odo_delta[e:e + 1], g.odo_sqrt_info[e:e + 1]
-        fi, fj = g.fixed_pose[i], g.fixed_pose[j]
-
-        def err(this, v, H):
-            pi = fixed0 if fi else v.atVector(P(i))
-            pj = fixed0 if fj else v.atVector(P(j))
-            both = np.stack([pi, pj])
-            r, Ji, Jj = odometry_residuals(both, np.array([0]), np.array([1]), d, S)
-            if H is not None:
-                hs = ([] if fi else [Ji[0]]) + ([] if fj else [Jj[0]])
-                for q, h in enumerate(hs):
-                    H[q] = h
-            return r[0]
-
-        keys = ([] if fi else [P(i)]) + ([] if fj else [P(j)])
-        return gtsam.CustomFactor(unit, keys, err)
-
-    t0 = time.perf_counter()
-    for k in range(g.n_detections):
-        graph.add(det_factor(k))
+    P = lambda i: int(i)  # noqa: E731
+    L = lambda j: n + int(j)  # noqa: E731
+    # the orientation branch of each detection: phi' = phi + q pi/2 nearest the initial values
+    pred = lms0[g.det_lm, 2] - poses0[g.det_pose, 2]
+    phi = obs.phi + QUARTER * np.round((pred - obs.phi) / QUARTER)
+    for kk in range(g.n_detections):
+        s_xy = g.det_sigma_px[kk] / k_px
+        nm = gtsam.noiseModel.Diagonal.Sigmas(np.array([s_xy, s_xy, g.det_sigma_theta[kk]]))
+        graph.add(gtsam.BetweenFactorPose2(P(g.det_pose[kk]), L(g.det_lm[kk]),
+                                           gtsam.Pose2(obs.p[kk, 0], obs.p[kk, 1], phi[kk]), nm))
     for e in range(len(g.odo_i)):
-        graph.add(odo_factor(e))
-    values = gtsam.Values()
+        d = g.odo_delta[e]
+        B = np.eye(3)
+        B[:2, :2] = se2.rot2(d[2])
+        nm = gtsam.noiseModel.Gaussian.SqrtInformation(g.odo_sqrt_info[e] @ B)
+        graph.add(gtsam.BetweenFactorPose2(P(g.odo_i[e]), P(g.odo_j[e]), gtsam.Pose2(*d), nm))
+    for i in np.flatnonzero(g.fixed_pose):
+        graph.add(gtsam.NonlinearEqualityPose2(P(i), gtsam.Pose2(*poses0[i])))
+    return graph, _values(n, poses0, lms0)
+
+
+def _values(n, poses, lms, lms_ref=None):
+    """GTSAM Values; cross angles on the branch (modulo pi/2) nearest lms_ref's, the branch the
+    detection factors were built on."""
+    import gtsam
+
+    if lms_ref is not None:
+        lms = np.array(lms, float)
+        lms[:, 2] = lms_ref[:, 2] + quarter_diff(lms[:, 2], lms_ref[:, 2])
+    v = gtsam.Values()
     for i in range(n):
-        if not g.fixed_pose[i]:
-            values.insert(P(i), np.array(poses0[i], float))
-    for j in range(g.n_landmarks):
-        values.insert(L(j), np.array(lms0[j], float))
-    t_build = time.perf_counter() - t0
+        v.insert(i, gtsam.Pose2(*poses[i]))
+    for j in range(len(lms)):
+        v.insert(n + j, gtsam.Pose2(*lms[j]))
+    return v
+
+
+def gtsam_solve(graph, values, n, m, max_iterations=100):
+    """GTSAM's Levenberg-Marquardt (default ordering, multifrontal Cholesky)."""
+    import gtsam
+
     params = gtsam.LevenbergMarquardtParams()
     params.setRelativeErrorTol(1e-10)
     params.setAbsoluteErrorTol(0.0)
@@ -142,12 +152,12 @@ def gtsam_solve(g: Graph, poses0, lms0, max_iterations=100):
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, params)
     result = opt.optimize()
     t_solve = time.perf_counter() - t0
-    poses = np.array(poses0, float).copy()
-    for i in range(n):
-        if not g.fixed_pose[i]:
-            poses[i] = result.atVector(P(i))
-    lms = np.array([result.atVector(L(j)) for j in range(g.n_landmarks)]).reshape(-1, 3)
-    return poses, lms, t_solve, t_build, opt.iterations()
+    poses = np.array([[result.atPose2(i).x(), result.atPose2(i).y(), result.atPose2(i).theta()]
+                      for i in range(n)]).reshape(-1, 3)
+    lms = np.array([[result.atPose2(n + j).x(), result.atPose2(n + j).y(),
+                     result.atPose2(n + j).theta()] for j in range(m)]).reshape(-1, 3)
+    lms[:, 2] = wrap_quarter(lms[:, 2])
+    return poses, lms, t_solve, opt.iterations(), graph.error(result)
 
 
 def run_size(n_frames, n_crosses, with_gtsam: bool):
@@ -155,10 +165,11 @@ def run_size(n_frames, n_crosses, with_gtsam: bool):
     t0 = time.perf_counter()
     xyt, truth, odo, det = simulate(n_frames, n_crosses)
     row["simulate_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = solve_survey(odo, CAM, det.frame, det.uv, det.theta,
                        options=SurveyOptions(sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH))
     row["survey_s"] = time.perf_counter() - t0
+    row["survey_cpu_s"] = time.process_time() - c0
     row.update({f"survey_{k}_s": v for k, v in res.timings.items()})
     lab, a = det.landmark, res.assoc
     seen = np.bincount(lab[lab >= 0], minlength=len(xyt)) >= 3
@@ -188,26 +199,60 @@ def run_size(n_frames, n_crosses, with_gtsam: bool):
     tracemalloc.stop()
     row["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if with_gtsam:
-        p, lm, t_solve, t_build, its = gtsam_solve(g, poses0, lms0)
-        c = total_cost(CAM, g, p, lm)
-        row.update(gtsam_s=t_solve, gtsam_build_s=t_build, gtsam_iterations=its, gtsam_cost=c,
-                   cost_rel_diff=(c - ba.cost) / ba.cost, time_ratio=t_solve / row["ba_s"])
+        row.update(compare_gtsam(g, poses0, lms0))
     return row
+
+
+def compare_gtsam(g: Graph, poses0, lms0) -> dict:
+    """ceilnav's LM and GTSAM's LM on the same graph (squared loss), same start, same run.
+
+    Each optimum is evaluated with both cost functions (ceilnav's ``total_cost``, GTSAM's
+    ``graph.error``): ``*_rel`` are (cost at GTSAM's optimum - cost at ceilnav's) / cost at
+    ceilnav's, under each cost. Also the largest difference between the two optima.
+    """
+    gq = replace(g, huber_k=1e30)  # no robust loss on either side
+    n, m = g.n_poses, g.n_landmarks
+    graph, v0 = gtsam_graph(gq, CAM, poses0, lms0)
+    out = {"cost0_ours": total_cost(CAM, gq, poses0, lms0), "cost0_gtsam": graph.error(v0)}
+    t0 = time.perf_counter()
+    ours = solve_graph(CAM, gq, poses0, lms0)
+    out.update(sq_ba_s=time.perf_counter() - t0, sq_ba_iterations=ours.iterations)
+    p, lm, t_solve, its, _ = gtsam_solve(graph, v0, n, m)
+    f_oo, f_og = ours.cost, total_cost(CAM, gq, p, lm)
+    f_go = graph.error(_values(n, ours.poses, ours.landmarks, lms0))
+    f_gg = graph.error(_values(n, p, lm, lms0))
+    dp = np.abs(p - ours.poses)
+    dp[:, 2] = np.abs(wrap_pi(p[:, 2] - ours.poses[:, 2]))
+    dl = np.abs(lm - ours.landmarks)
+    dl[:, 2] = np.abs(quarter_diff(lm[:, 2], ours.landmarks[:, 2]))
+    out.update(gtsam_s=t_solve, gtsam_iterations=its, cost_ours_at_ours=f_oo,
+               cost_ours_at_gtsam=f_og, cost_gtsam_at_ours=f_go, cost_gtsam_at_gtsam=f_gg,
+               ours_cost_rel=(f_og - f_oo) / f_oo, gtsam_cost_rel=(f_gg - f_go) / f_oo,
+               max_dxy_um=1e6 * float(max(dp[:, :2].max(), dl[:, :2].max())),
+               max_dtheta_urad=1e6 * float(max(dp[:, 2].max(), dl[:, 2].max())),
+               time_ratio=t_solve / out["sq_ba_s"])
+    return out
 
 
 def table(rows) -> str:
     head = ("| frames | crosses (true) | detections | mixed / false | RMS mm (rigid) | associate s "
-            "| survey total s | BA s | LM its | cov s | BA peak MB | GTSAM LM s | GTSAM its "
-            "| GTSAM / ceilnav time | cost rel. diff |")
-    out = [head, "|" + "|".join(["---"] * 15) + "|"]
+            "| survey total s | BA s | LM its | cov s | BA peak MB |")
+    out = [head, "|" + "|".join(["---"] * 11) + "|"]
     for r in rows:
-        gt = (f"{r['gtsam_s']:.1f} | {r['gtsam_iterations']} | {r['time_ratio']:.0f} | "
-              f"{r['cost_rel_diff']:+.1e}") if "gtsam_s" in r else "- | - | - | -"
         out.append(f"| {r['frames']} | {r['crosses']} ({r['crosses_seen_true']}) | "
                    f"{r['detections']} | {r['mixed_crosses']} / {r['false_used']} | "
                    f"{r['rms_mm_rigid']:.2f} | {r['survey_associate_s']:.1f} | "
                    f"{r['survey_s']:.1f} | {r['ba_s']:.2f} | {r['ba_iterations']} | "
-                   f"{r['cov_s']:.2f} | {r['ba_peak_mb']:.0f} | {gt} |")
+                   f"{r['cov_s']:.2f} | {r['ba_peak_mb']:.0f} |")
+    out += ["", "| frames | ceilnav LM s (its) | GTSAM LM s (its) | GTSAM / ceilnav time "
+            "| rel. cost diff, ceilnav's cost | rel. cost diff, GTSAM's cost | max |dxy| um "
+            "| max |dtheta| urad |", "|" + "|".join(["---"] * 8) + "|"]
+    for r in rows:
+        if "gtsam_s" in r:
+            out.append(f"| {r['frames']} | {r['sq_ba_s']:.2f} ({r['sq_ba_iterations']}) | "
+                       f"{r['gtsam_s']:.2f} ({r['gtsam_iterations']}) | {r['time_ratio']:.2f} | "
+                       f"{r['ours_cost_rel']:+.1e} | {r['gtsam_cost_rel']:+.1e} | "
+                       f"{r['max_dxy_um']:.2f} | {r['max_dtheta_urad']:.2f} |")
     return "\n".join(out)
 
 
@@ -215,8 +260,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="small sizes only")
     ap.add_argument("--json", default=None, help="write the results to this JSON file")
-    ap.add_argument("--gtsam-max-frames", type=int, default=12000,
-                    help="compare with GTSAM up to this many frames (its Python factors are slow)")
+    ap.add_argument("--gtsam-max-frames", type=int, default=10 ** 9,
+                    help="compare with GTSAM up to this many frames")
     ap.add_argument("--no-gtsam", action="store_true")
     args = ap.parse_args()
     have_gtsam = not args.no_gtsam

@@ -27,7 +27,7 @@ false detection) are dealt with after bundle adjustment (survey.solve.verify).
 
 from __future__ import annotations
 
-from collections import defaultdict
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,12 +35,14 @@ from scipy.stats import chi2
 
 from ceilnav import se2
 from ceilnav.angles import QUARTER, wrap_pi
-from ceilnav.camera import Camera
+from ceilnav.camera import Camera, CeilingRays
 from ceilnav.factors import cross_residual
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
 from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise, predict, relative_motion
+
+_ANGLE_FLOOR2 = np.radians(0.05) ** 2  # rad^2 added to every angle variance
 
 
 @dataclass(frozen=True)
@@ -69,21 +71,34 @@ class FrontendResult:
 
 
 class _Store:
-    """The incremental map's crosses: positions, mean of exp(4 i theta), counts, odometer."""
+    """The incremental map's crosses: positions, mean of exp(4 i theta), counts, odometer.
 
-    def __init__(self, cap: int = 256):
+    Also the cross's angle (kept in step with the mean) and the cell of the landmark index it was
+    filed under when created (``cell_m`` squares of its first position): ``near`` returns the
+    crosses whose cell meets a box, as a grid of lists would, in one vectorised comparison.
+    """
+
+    def __init__(self, cell: float, cap: int = 256):
+        self.cell = cell
         self.xy, self.c = np.zeros((cap, 2)), np.zeros(cap, complex)
+        self.th = np.zeros(cap)
+        self.cells = np.zeros((cap, 2), np.int64)
         self.n, self.seen = np.zeros(cap, int), np.zeros(cap)
         self.size = 0
 
-    def add(self, xy, z4) -> int:
-        if self.size == len(self.n):
-            grow = lambda a: np.concatenate([a, np.zeros_like(a)])  # noqa: E731
-            self.xy, self.c, self.n, self.seen = map(grow, (self.xy, self.c, self.n, self.seen))
-        j = self.size
-        self.xy[j], self.c[j], self.n[j] = xy, z4, 0
-        self.size += 1
-        return j
+    def add_many(self, xy, z4) -> np.ndarray:
+        """New crosses at xy (A, 2) with exp(4 i theta) z4 (A,): their ids (A,)."""
+        a = len(z4)
+        while self.size + a > len(self.n):
+            grow = lambda v: np.concatenate([v, np.zeros_like(v)])  # noqa: E731
+            self.xy, self.c, self.th, self.cells, self.n, self.seen = map(
+                grow, (self.xy, self.c, self.th, self.cells, self.n, self.seen))
+        ids = np.arange(self.size, self.size + a)
+        self.xy[ids], self.c[ids], self.n[ids] = xy, z4, 0
+        self.th[ids] = (np.angle(z4) / 4) % QUARTER
+        self.cells[ids] = np.floor(xy / self.cell)
+        self.size += a
+        return ids
 
     def observe(self, idx, xy, z4, odometer, forget):
         """Running means, then exponential forgetting (weight max(1/n, forget))."""
@@ -91,24 +106,23 @@ class _Store:
         a = np.maximum(1.0 / self.n[idx], forget)
         self.xy[idx] = (1 - a[:, None]) * self.xy[idx] + a[:, None] * xy
         self.c[idx] = (1 - a) * self.c[idx] + a * z4
+        self.th[idx] = (np.angle(self.c[idx]) / 4) % QUARTER
         self.seen[idx] = odometer
 
+    def xyt(self, idx) -> np.ndarray:
+        """(len(idx), 3) current estimates."""
+        out = np.empty((len(idx), 3))
+        out[:, :2] = self.xy[idx]
+        out[:, 2] = self.th[idx]
+        return out
 
-class _LandmarkGrid:
-    def __init__(self, cell):
-        self.cell, self.cells = cell, defaultdict(list)
-
-    def add(self, j, xy):
-        self.cells[(int(np.floor(xy[0] / self.cell)), int(np.floor(xy[1] / self.cell)))].append(j)
-
-    def near(self, xy_min, xy_max):
-        i0, j0 = np.floor(np.asarray(xy_min) / self.cell).astype(int)
-        i1, j1 = np.floor(np.asarray(xy_max) / self.cell).astype(int)
-        out = []
-        for i in range(i0, i1 + 1):
-            for j in range(j0, j1 + 1):
-                out.extend(self.cells.get((i, j), ()))
-        return np.array(out, int)
+    def near(self, xy_min, xy_max) -> np.ndarray:
+        """Ids (ascending) of the crosses filed in the cells that meet the box [xy_min, xy_max]."""
+        lo = np.floor(np.asarray(xy_min) / self.cell)
+        hi = np.floor(np.asarray(xy_max) / self.cell)
+        c = self.cells[:self.size]
+        return np.flatnonzero((c[:, 0] >= lo[0]) & (c[:, 0] <= hi[0])
+                              & (c[:, 1] >= lo[1]) & (c[:, 1] <= hi[1]))
 
 
 def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
@@ -119,15 +133,20 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
     frame_rows: per frame, the indices of its detections into uv (K, 2), theta (K,), sigma_px
     (K,), sigma_theta (K,). odo (N, 3): odometry poses per frame. start_pose: the first frame's
     pose (default odo[0]). progress(n) after each frame.
+
+    Everything that does not depend on the sequential state is computed once for the whole
+    drive (rays, ceiling points and their covariances, the footprint); per frame only the
+    gating, the pose update and, when old crosses are near, the loop-closure attempt remain.
     """
     opt = options
     n = len(frame_rows)
     K = len(theta)
-    obs = planar_obs(camera, camera.unproject(uv, theta), sigma_px, sigma_theta)
+    rays = camera.unproject(uv, theta)  # every detection at once
+    obs = planar_obs(camera, rays, sigma_px, sigma_theta)
     gate = chi2.ppf(1 - opt.gate_p, 3)
-    reach = 0.5 * footprint_diameter(camera, camera.h_m) + 0.2
-    store = _Store()
-    grid = _LandmarkGrid(opt.cell_m)
+    diameter = footprint_diameter(camera, camera.h_m)
+    reach = 0.5 * diameter + 0.2
+    store = _Store(opt.cell_m)
     assoc = np.full(K, -1)
     poses = np.zeros((n, 3))
     pose = np.array(odo[0] if start_pose is None else start_pose, float)
@@ -135,11 +154,8 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
     odometer = 0.0
     loop_state = {"last": -10 ** 9, "corr": None, "count": 0}
     n_loops = 0
-    glc = GlobalLocalizationConfig(max_hypotheses=4)
-
-    def lm_est(idx):
-        idx = np.asarray(idx, int)
-        return np.c_[store.xy[idx], (np.angle(store.c[idx]) / 4) % QUARTER]
+    # the map's pair index needs the footprint; every cross is at h_m here: computed once
+    glc = GlobalLocalizationConfig(max_hypotheses=4, max_pair_dist=diameter)
 
     def lm_var(idx):
         age = odometer - store.seen[np.asarray(idx, int)]
@@ -157,21 +173,19 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
                 progress(1)
             continue
         o = obs.subset(rows)
-        w = se2.transform_points(pose, o.p)
-        cand = grid.near(pose[:2] - reach - 0.5, pose[:2] + reach + 0.5)
+        cand = store.near(pose[:2] - reach - 0.5, pose[:2] + reach + 0.5)
         matched = np.full(len(rows), -1)
         if len(cand):
-            seen = store.seen[cand]
-            age = odometer - seen
-            recent = cand[age <= opt.recent_m]
-            age = age[age <= opt.recent_m]
-            old = cand[odometer - seen > opt.recent_m]
+            age = odometer - store.seen[cand]
+            is_recent = age <= opt.recent_m
+            recent, age = cand[is_recent], age[is_recent]
+            old = cand[~is_recent]
             if len(recent):
-                matched = _gate(pose, P, o, lm_est(recent), recent, age, opt, gate)
+                matched = _gate(pose, P, o, store.xyt(recent), recent, age, opt, gate)
             if len(old) >= 2 and f - loop_state["last"] >= opt.loop_every:
                 loop_state["last"] = f
-                hit = _try_loop(camera, pose, uv[rows], theta[rows], sigma_px[rows],
-                                sigma_theta[rows], lm_est(old), old, glc, opt, reach)
+                hit = _try_loop(camera, pose, _ray_subset(rays, rows), sigma_px[rows],
+                                sigma_theta[rows], store.xyt(old), old, glc, opt, reach)
                 if hit is None:
                     loop_state["count"] = 0
                 else:
@@ -193,33 +207,37 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
                         dup[first] = False
                         matched[dup & (matched >= 0)] = -1
                         loop_state["count"] = 0
-        pose, P, matched = _robust_update(pose, P, o, matched, lm_est, lm_var, store.n, gate)
+        pose, P, matched = _robust_update(pose, P, o, matched, store.xyt, lm_var, store.n, gate)
         w = se2.transform_points(pose, o.p)
         z4 = np.exp(4j * (o.phi + pose[2]))
-        for a in np.flatnonzero(matched < 0):
-            matched[a] = store.add(w[a], z4[a])
-            grid.add(matched[a], w[a])
+        new = matched < 0
+        if np.any(new):
+            matched[new] = store.add_many(w[new], z4[new])
         store.observe(matched, w, z4, odometer, opt.forget)
         assoc[rows] = matched
         poses[f] = pose
         if progress:
             progress(1)
-    lms = lm_est(np.arange(store.size))
+    lms = store.xyt(np.arange(store.size))
     return FrontendResult(assoc, lms, poses, n_loops)
+
+
+def _ray_subset(rays: CeilingRays, rows) -> CeilingRays:
+    return CeilingRays(rays.a[rows], rays.phi[rows], rays.da_dq[rows])
 
 
 def _gate(pose, P, o, lms, ids, age, opt, gate):
     """Greedy one-to-one gated matches: landmark id per detection or -1."""
     na, nm = len(o), len(ids)
     a_of = np.repeat(np.arange(na), nm)  # every (detection, cross) pair at once
-    r, J, _ = cross_residual(pose, np.tile(lms, (na, 1)), o.p[a_of], o.phi[a_of],
-                             marker_jacobian=False)
+    m_of = np.tile(np.arange(nm), na)
+    r, J, _ = cross_residual(pose, lms[m_of], o.p[a_of], o.phi[a_of], marker_jacobian=False)
     S = J @ P @ np.swapaxes(J, 1, 2)
     S[:, :2, :2] += o.cov_p[a_of]
-    var_m = np.tile((opt.map_sigma_m + opt.drift_per_m * age) ** 2, na)
+    var_m = ((opt.map_sigma_m + opt.drift_per_m * age) ** 2)[m_of]
     S[:, 0, 0] += var_m
     S[:, 1, 1] += var_m
-    S[:, 2, 2] += o.sigma_phi[a_of] ** 2 + np.radians(0.05) ** 2 + var_m
+    S[:, 2, 2] += o.sigma_phi[a_of] ** 2 + _ANGLE_FLOOR2 + var_m
     m2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[..., None])[..., 0]).reshape(na, nm)
     out = np.full(na, -1)
     order = np.argsort(m2, axis=None)
@@ -254,7 +272,7 @@ def _robust_update(pose, P, o, matched, lm_est, lm_var, lm_n, gate, min_mature: 
         var = np.zeros((len(good), 3))
         var[:, 0] = o.cov_p[good, 0, 0] + vm
         var[:, 1] = o.cov_p[good, 1, 1] + vm
-        var[:, 2] = o.sigma_phi[good] ** 2 + np.radians(0.05) ** 2 + vm
+        var[:, 2] = o.sigma_phi[good] ** 2 + _ANGLE_FLOOR2 + vm
         m2 = np.sum(r * r / var, 1)
         if m2.max() <= gate:
             return new_pose, new_P, matched
@@ -263,33 +281,62 @@ def _robust_update(pose, P, o, matched, lm_est, lm_var, lm_n, gate, min_mature: 
 
 
 def _update(pose0, P0, lms, o, var_m, iterations: int = 3):
-    """Gauss-Newton on the prior (pose0, P0) plus planar cross residuals: pose and covariance."""
-    info0 = np.linalg.inv(P0)
+    """Gauss-Newton on the prior (pose0, P0) plus planar cross residuals: pose and covariance.
+
+    H = P0^-1 + sum_a J_a^T W_a J_a, g = P0^-1 (x - x0) + sum_a J_a^T W_a r_a, x <- x - H^-1 g,
+    W_a = blockdiag((C_a + v_a I)^-1, 1 / (sigma_phi^2 + (0.05 deg)^2 + v_a)) (2 x 2 inverse in
+    closed form).
+    """
+    info0 = _inv3(P0)
     pose = pose0.copy()
-    W = np.zeros((len(o), 3, 3))
-    W[:, :2, :2] = np.linalg.inv(o.cov_p + np.eye(2) * var_m[:, None, None])
-    W[:, 2, 2] = 1.0 / (o.sigma_phi ** 2 + np.radians(0.05) ** 2 + var_m)
+    n = len(o)
+    W = np.zeros((n, 3, 3))
+    a = o.cov_p[:, 0, 0] + var_m
+    b = o.cov_p[:, 0, 1]
+    d = o.cov_p[:, 1, 1] + var_m
+    det = a * d - b * b
+    W[:, 0, 0], W[:, 0, 1], W[:, 1, 0], W[:, 1, 1] = d / det, -b / det, -b / det, a / det
+    W[:, 2, 2] = 1.0 / (o.sigma_phi ** 2 + _ANGLE_FLOOR2 + var_m)
     for _ in range(iterations):
         r, J, _ = cross_residual(pose, lms, o.p, o.phi, marker_jacobian=False)
-        JtW = np.einsum("nji,njk->nik", J, W)
-        H = info0 + np.einsum("nij,njk->ik", JtW, J)
+        JtW = np.swapaxes(J, 1, 2) @ W  # (n, 3, 3)
+        H = info0 + (JtW @ J).sum(0)
         dp = pose - pose0
-        dp[2] = wrap_pi(dp[2])
-        g = info0 @ dp + np.einsum("nij,nj->i", JtW, r)
-        step = np.linalg.solve(H, -g)
-        pose = pose + step
-        pose[2] = wrap_pi(pose[2])
-    return pose, np.linalg.inv(H)
+        dp[2] = _wrap(dp[2])
+        g = info0 @ dp + (JtW @ r[:, :, None]).sum(0)[:, 0]
+        H_inv = _inv3(H)
+        pose = pose - H_inv @ g
+        pose[2] = _wrap(pose[2])
+    return pose, H_inv
 
 
-def _try_loop(camera, pose, uv, theta, sigma_px, sigma_theta, old_xyt, old_ids, glc, opt, reach):
-    """A loop-closure hypothesis (pose, cov, assignment as landmark ids) or None."""
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def _inv3(A) -> np.ndarray:
+    """Inverse of a symmetric positive definite 3 x 3 matrix by cofactors (one frame's pose)."""
+    (a, b, c), (_, d, e), (_, _, f) = A.tolist()
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    det = a * c00 + b * c01 + c * c02
+    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
+
+
+def _try_loop(camera, pose, rays, sigma_px, sigma_theta, old_xyt, old_ids, glc, opt, reach):
+    """A loop-closure hypothesis (pose, cov, assignment as landmark ids) or None.
+
+    A hypothesis counts at most one inlier per detection, so frames with fewer than
+    ``loop_min_inliers`` detections are not tried (the answer would be None anyway).
+    """
+    if len(rays) < max(2, opt.loop_min_inliers):
+        return None
     near = np.hypot(*(old_xyt[:, :2] - pose[:2]).T) <= opt.loop_window_m + reach
-    if near.sum() < 2 or len(uv) < 2:
+    if near.sum() < 2:
         return None
     sub, sub_ids = old_xyt[near], old_ids[near]
     gl = GlobalLocalizer(sub, camera, config=glc)
-    res = gl.localize(camera.unproject(uv, theta), float(np.median(sigma_px)),
+    res = gl.localize(rays, float(np.median(sigma_px)),
                       float(np.median(sigma_theta)))
     if res.status != "ok" or res.best.n_inliers < opt.loop_min_inliers:
         return None
