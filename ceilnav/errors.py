@@ -27,6 +27,9 @@ class FormatError(CeilnavError):
         tail = f", got {got}" if got is not None else ""
         super().__init__(f"{where}expected {expected}{tail}")
 
+    def __reduce__(self):  # pickles whole across worker processes (ceilnav.parallel)
+        return type(self), (self.path, self.key, self.expected, self.got)
+
 
 class OutputExistsError(CeilnavError):
     """Refusing to overwrite an existing output without --force."""
@@ -34,3 +37,20 @@ class OutputExistsError(CeilnavError):
     def __init__(self, path):
         self.path = Path(path)
         super().__init__(f"{self.path}: already exists; pass --force to overwrite it")
+
+    def __reduce__(self):
+        return type(self), (self.path,)
+
+
+class Interrupted(BaseException):
+    """SIGINT or SIGTERM arrived: the run stops, cleaning up as the exception unwinds.
+
+    A BaseException (like KeyboardInterrupt, so ``except Exception`` does not swallow it) but not
+    a KeyboardInterrupt: CPython marks a KeyboardInterrupt that passes through some C-level code
+    (e.g. an import running ``eval``) as unhandled and then ends the process by SIGINT, whatever
+    exit code the CLI chose.
+    """
+
+    def __init__(self, signum: int):
+        self.signum = int(signum)
+        super().__init__(self.signum)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import multiprocessing
 import os
+import signal
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
@@ -16,6 +17,12 @@ from concurrent.futures.process import BrokenProcessPool
 def default_jobs() -> int:
     """The machine's cores."""
     return os.cpu_count() or 1
+
+
+def _ignore_interrupts():
+    """Worker initializer: Ctrl-C (sent to the whole process group) is the parent's to handle;
+    the parent cancels the pending work and the workers end after their current item."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def process_map(fn, items: list, jobs: int | None = None, progress=None, weight=None) -> list:
@@ -30,12 +37,18 @@ def process_map(fn, items: list, jobs: int | None = None, progress=None, weight=
     if jobs > 1 and len(items) > 1:
         try:
             out = []
-            with ProcessPoolExecutor(min(jobs, len(items)),
-                                     mp_context=multiprocessing.get_context("spawn")) as pool:
+            pool = ProcessPoolExecutor(min(jobs, len(items)),
+                                       mp_context=multiprocessing.get_context("spawn"),
+                                       initializer=_ignore_interrupts)
+            try:
                 for item, res in zip(items, pool.map(fn, items)):
                     out.append(res)
                     if progress:
                         progress(weight(item))
+            except BaseException:  # an error or an interrupt: drop the work not yet started
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
+            pool.shutdown()
             return out
         except BrokenProcessPool:
             pass  # workers could not start: do it here

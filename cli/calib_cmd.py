@@ -5,6 +5,9 @@ from __future__ import annotations
 import click
 
 from cli.common import force_option, user_errors
+from cli.config import settings_file
+
+CONFIG = "ceilnav.calib-config"  # sample_configs/calib.yaml: sections intrinsics, ceiling, check
 
 
 @click.group(help="Calibrate an upward camera: intrinsics from board images, then f, h, the "
@@ -15,34 +18,40 @@ def main():
 
 
 @main.command("intrinsics")
-@click.option("--images", "images_glob", required=True, metavar="GLOB",
+@click.option("--images", "images_glob", metavar="GLOB",
               help="Board images, a quoted glob such as 'shots/*.png' (** recurses).")
-@click.option("--board", "board_text", required=True, metavar="KIND:COLSxROWS",
+@click.option("--board", "board_text", metavar="KIND:COLSxROWS",
               help="chessboard:COLSxROWS (inner corners), charuco:COLSxROWS (squares) or "
                    "acircles:COLSxROWS (asymmetric circle grid, COLS circles per row).")
-@click.option("--square", "spacing_m", required=True, type=float, metavar="METRES",
+@click.option("--square", "spacing_m", type=click.FloatRange(min=0, min_open=True),
+              metavar="METRES",
               help="Square size (chessboard, charuco) or circle spacing s (acircles: circle "
                    "(row i, col j) at ((2j + i mod 2) s, i s)).")
 @click.option("--model", default="opencv8", show_default=True,
               help="opencv4, opencv5, opencv8, opencv12, splined (wide lenses) or a mrcal "
                    "LENSMODEL_... name.")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="mrcal .cameramodel to write.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False),
               help="Folder for report.json, residuals.png and uncertainty.png.")
 @click.option("--dictionary", default="DICT_4X4_50", show_default=True,
               help="ArUco dictionary of a charuco board.")
-@click.option("--marker-ratio", default=0.75, show_default=True, type=float,
+@click.option("--marker-ratio", default=0.75, show_default=True,
+              type=click.FloatRange(0, 1, min_open=True, max_open=True),
               help="Charuco marker side as a fraction of the square side.")
-@click.option("--focal", "focal_px", type=float, default=None,
+@click.option("--focal", "focal_px", type=click.FloatRange(min=0, min_open=True), default=None,
               help="Seed focal length in pixels (default: try 0.5, 1 and 2 image widths).")
-@click.option("--uncertainty-distance", default="inf", show_default=True, type=float,
+@click.option("--uncertainty-distance", default=float("inf"), show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
               help="Distance in metres of the points for the uncertainty map (inf: at infinity).")
 @click.option("--board-warp", is_flag=True, help="Also fit the board's deviation from flat.")
 @click.option("--jobs", default=2, show_default=True, type=click.IntRange(1, 64),
               help="Detection worker processes.")
 @force_option
 @user_errors
+@settings_file(CONFIG, ["board_text", "spacing_m", "model", "dictionary", "marker_ratio",
+                        "focal_px", "uncertainty_distance", "board_warp", "jobs"],
+               section="intrinsics", required=["images_glob", "board_text", "spacing_m", "output"])
 def intrinsics_cmd(images_glob, board_text, spacing_m, model, output, report_dir, dictionary,
                    marker_ratio, focal_px, uncertainty_distance, board_warp, jobs, force):
     """Calibrate the lens (intrinsics) from images of a calibration board, with mrcal."""
@@ -114,19 +123,21 @@ def _read_intrinsics(path):
         raise CeilnavError(f"{p}: expected an mrcal .cameramodel file, got {msg}") from None
 
 
-def _detections(drive, path):
+def _detections(drive, path, detector_config=None):
     """The detections CSV when given, else the cross detector over the drive's images."""
     from ceilnav.formats import read_detections
     from cli.common import detect_with_progress
 
-    return read_detections(path) if path else detect_with_progress(drive)
+    if path:
+        return read_detections(path)
+    return detect_with_progress(drive, detector_config=detector_config)
 
 
 @main.command("ceiling")
-@click.option("--drive", "drive_dir", required=True, type=click.Path(),
+@click.option("--drive", "drive_dir", type=click.Path(),
               help="Drive folder (frames.csv, odometry.csv) under known crosses, with "
                    "rotations in place and some straight driving.")
-@click.option("--map", "map_path", required=True, type=click.Path(),
+@click.option("--map", "map_path", type=click.Path(),
               help="Map of the known crosses (ceilnav.map YAML).")
 @click.option("--intrinsics", "intrinsics_path", type=click.Path(),
               help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml. Without "
@@ -136,20 +147,31 @@ def _detections(drive, path):
 @click.option("--image-size", "image_size", metavar="WxH",
               help="Image size in pixels, needed without --intrinsics when the drive's images "
                    "are not the camera's (e.g. placeholders).")
-@click.option("--sigma-px", default=0.2, show_default=True, type=float,
+@click.option("--detector-config", type=click.Path(),
+              help="Detector settings (sample_configs/detector.yaml), when detecting.")
+@click.option("--sigma-px", default=0.2, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
               help="Detection centre noise assumed at the start (re-estimated from the "
                    "residuals).")
-@click.option("--sigma-theta-deg", default=0.3, show_default=True, type=float,
+@click.option("--sigma-theta-deg", default=0.3, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
               help="Detection angle noise assumed at the start (re-estimated).")
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+@click.option("--allow-unobservable", is_flag=True,
+              help="Write the calibration even when the mount offset (mount.x, y) could not be "
+                   "determined (no rotation in place): it is then fixed at 0.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False),
               help="calib.yaml to write.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False),
               help="Folder for report.md, report.json, residuals.png, trajectory.png (and the "
                    "check).")
 @force_option
 @user_errors
-def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size, sigma_px,
-                sigma_theta_deg, output, report_dir, force):
+@settings_file(CONFIG, ["intrinsics_path", "image_size", "detector_config", "sigma_px",
+                        "sigma_theta_deg", "allow_unobservable"], section="ceiling",
+               required=["drive_dir", "map_path", "output"])
+def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size,
+                detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
+                report_dir, force):
     """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
     import numpy as np
 
@@ -163,16 +185,32 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
     check_writable(output, force)
     if report_dir:
         check_report_writable(report_dir, force)
-    if sigma_px <= 0 or sigma_theta_deg <= 0:
-        raise CeilnavError("--sigma-px and --sigma-theta-deg must be positive")
     size = _image_size(image_size)
     drive = read_drive(drive_dir)
     known = read_map(map_path)
     intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
-    det = _detections(drive, detections_path)
-    cal = calibrate_ceiling(drive, known, det, intrinsics=intr, image_size=size,
-                            sigma_px=sigma_px, sigma_theta=np.radians(sigma_theta_deg),
-                            verbose=True)
+    det = _detections(drive, detections_path, detector_config)
+    if len(det) == 0:
+        raise CeilnavError(f"{detections_path}: no crosses detected in the drive: nothing to "
+                           "calibrate from")
+    per_frame = max(len(r) for r in det.group_by_frame(drive.frame_times))
+    if per_frame < 2:
+        raise CeilnavError(f"{detections_path or drive_dir}: no frame sees two crosses at once "
+                           "(at most one per frame): calib ceiling matches pairs of crosses to "
+                           "the map; drive where two or more known crosses are in view")
+    try:
+        cal = calibrate_ceiling(drive, known, det, intrinsics=intr, image_size=size,
+                                sigma_px=sigma_px, sigma_theta=np.radians(sigma_theta_deg),
+                                verbose=True)
+    except CeilnavError as e:  # the library's messages name no file: say which inputs
+        if any(str(p) in str(e) for p in (drive_dir, map_path, detections_path) if p):
+            raise
+        raise CeilnavError(f"{map_path} with {detections_path or drive_dir}: {e}") from None
+    unknown = [n for n in ("mount.x", "mount.y") if n in cal.not_observable]
+    if unknown and not allow_unobservable:  # fixed at 0 they would be confidently wrong
+        raise CeilnavError(f"{drive_dir}: {' and '.join(unknown)} "
+                           f"{cal.not_observable[unknown[0]]}; or pass --allow-unobservable to "
+                           "write the calibration with them fixed at 0")
     note = f"calib ceiling --drive {drive_dir} --map {map_path}" + (
         f" --intrinsics {intrinsics_path}" if intrinsics_path else "")
     write_calibration(output, cal, force=force, notes=note)
@@ -189,16 +227,27 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
 
 
 @main.command("check")
-@click.option("--drive", "drive_dir", required=True, type=click.Path(), help="Drive folder.")
-@click.option("--calib", "calib_path", required=True, type=click.Path(), help="calib.yaml.")
-@click.option("--map", "map_path", required=True, type=click.Path(), help="Map of the crosses.")
+@click.option("--drive", "drive_dir", type=click.Path(), help="Drive folder.")
+@click.option("--calib", "calib_path", type=click.Path(), help="calib.yaml.")
+@click.option("--map", "map_path", type=click.Path(), help="Map of the crosses.")
 @click.option("--detections", "detections_path", type=click.Path(),
               help="Detections CSV; default: run the detector.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False),
               help="Also write the numbers to this JSON file.")
+@click.option("--detector-config", type=click.Path(),
+              help="Detector settings (sample_configs/detector.yaml), when detecting.")
+@click.option("--localizer-config", type=click.Path(),
+              help="Localizer settings (sample_configs/localizer.yaml); default: the "
+                   "localizer's defaults with the detection noise calib ceiling estimated.")
+@click.option("--gate-px", default=5.0, show_default=True,
+              type=click.FloatRange(min=0, min_open=True),
+              help="Residuals beyond this many pixels are counted as outliers.")
 @force_option
 @user_errors
-def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, force):
+@settings_file(CONFIG, ["detector_config", "localizer_config", "gate_px"], section="check",
+               required=["drive_dir", "calib_path", "map_path"])
+def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detector_config,
+              localizer_config, gate_px, force):
     """Localize a drive with the runtime localizer and report residuals and pose consistency."""
     import json
 
@@ -211,8 +260,13 @@ def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, force
     drive = read_drive(drive_dir)
     calib = read_calib(calib_path)
     known = read_map(map_path)
-    det = _detections(drive, detections_path)
-    res = check_calibration(drive, calib, known, det)
+    config = None
+    if localizer_config:
+        from ceilnav.localizer_config import read_localizer_config
+
+        config = read_localizer_config(localizer_config)
+    det = _detections(drive, detections_path, detector_config)
+    res = check_calibration(drive, calib, known, det, config=config, gate_px=gate_px)
     click.echo(res.table())
     if json_path:
         atomic_write_text(json_path, json.dumps(res.to_dict(), indent=2) + "\n", force=force)

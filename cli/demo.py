@@ -3,7 +3,8 @@
 calib and survey never import each other, so the demo that chains them lives here, in the CLI
 layer: (1) `calib ceiling` on a simulated calibration bay, (2) `survey solve` of a building with
 the calibration it produced (not the true one) and three anchor crosses, (3) `localize` of a fresh
-drive with a kidnapping against the surveyed map. Each step is compared with the simulator's
+drive with a kidnapping against the surveyed map, (4) `survey report` of the map on that drive
+(reusing step 3's localization) into survey-report/. Each step is compared with the simulator's
 truth; the files a user would have are written to the output folder.
 
 The drives are simulated at the detection level (the measurement model plus pixel noise, false
@@ -22,8 +23,8 @@ import numpy as np
 from calib.ceiling import calibrate_ceiling, write_calibration
 from calib.ceiling.simulate import simulate_bay
 from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.formats import (Detections, Drive, Map, read_calib, write_detections, write_drive,
-                             write_map, write_poses)
+from ceilnav.formats import (Detections, Drive, Map, Poses, read_calib, write_detections,
+                             write_drive, write_map, write_poses)
 from ceilnav.formats.atomic import atomic_write_bytes, check_writable
 from ceilnav.localize_drive import localize_drive
 from ceilnav.localizer import LocalizerConfig
@@ -33,12 +34,14 @@ from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import DriveBuilder, lawnmower
 from ceilnav.sim.world import jittered_grid
+from survey.report import REPORT_FILES, ReportOptions, build_report
 from survey.solve import SurveyOptions, solve_survey
 
 FPS = 5.0
 SIGMA_PX, SIGMA_THETA = 0.15, np.radians(0.3)
 OUTPUTS = ("calib.yaml", "map.yaml", "poses.csv", "survey-drive/frames.csv",
-           "survey-drive/detections.csv", "run-drive/frames.csv", "run-drive/detections.csv")
+           "survey-drive/detections.csv", "run-drive/frames.csv", "run-drive/detections.csv",
+           *(f"survey-report/{n}" for n in REPORT_FILES))
 
 
 @dataclass
@@ -48,6 +51,7 @@ class DemoResult:
     rows: list[tuple[str, str, str]] = field(default_factory=list)  # (step, quantity, value)
     timings: list[tuple[str, float]] = field(default_factory=list)  # (step, seconds)
     out: Path | None = None
+    report: Path | None = None  # the survey report's page
 
     def value(self, quantity: str) -> str:
         return next(v for _, q, v in self.rows if q == quantity)
@@ -62,6 +66,8 @@ class DemoResult:
             lines.append(f"    {q:<{w}}  {v}")
         lines.append("time")
         lines += [f"    {s:<{w}}  {t:6.2f} s" for s, t in self.timings]
+        if self.report is not None:
+            lines.append(f"survey report: {self.report}")
         return "\n".join(lines)
 
 
@@ -123,12 +129,26 @@ def run_demo(out, seed: int = 0, force: bool = False) -> DemoResult:
     rt = np.arange(len(run_truth)) / 10.0
     _write_detection_drive(out / "run-drive", rt, run_odo, run_det, force)
     drive = Drive(out / "run-drive", rt, [Path("none")] * len(rt), np.c_[rt, run_odo])
-    loc = localize_drive(drive, read_calib(out / "calib.yaml"), sv.map,
-                         Detections(rt[run_det.frame], run_det.uv, run_det.theta),
-                         LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA))
+    calib = read_calib(out / "calib.yaml")
+    run_detections = Detections(rt[run_det.frame], run_det.uv, run_det.theta)
+    config = LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA)
+    loc = localize_drive(drive, calib, sv.map, run_detections, config)
     write_poses(out / "poses.csv", loc.poses, force=force)
     res.timings.append(("localize", time.perf_counter() - t0))
     res.rows += _pose_accuracy(loc, run_truth, kf)
+
+    # 4. survey report: the map checked against the run drive, with the localization just made
+    t0 = time.perf_counter()
+    n = len(rt)
+    rep = build_report(sv.map, drive, calib, run_detections, out / "survey-report",
+                       truth=Poses(rt, run_truth, ["ok"] * n, np.zeros((n, 3, 3))),
+                       options=ReportOptions(localizer=config), force=force, localization=loc,
+                       inputs={"what": "ceilnav survey demo", "map": out / "map.yaml",
+                               "drive": out / "run-drive", "calibration": out / "calib.yaml",
+                               "seed": seed})
+    res.timings.append(("survey report", time.perf_counter() - t0))
+    res.rows.append(("survey report", "flagged crosses", str(len(rep.flagged))))
+    res.report = rep.html
     return res
 
 

@@ -11,29 +11,48 @@ from pathlib import Path
 import click
 
 from cli.common import force_option, user_errors
+from cli.config import settings_file
 
 _in = click.Path(path_type=Path)
 _out = click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
                     help="File to write.")
+# the commands with settings: their inputs are checked after --print-config
+_out_later = click.option("-o", "--output", type=click.Path(path_type=Path), help="File to write.")
 
 
-def _numbers(names: str):
-    """A click callback parsing ``A,B,...`` (as many numbers as ``names`` has) into floats."""
-    want = names.split(",")
+CONFIG = "ceilnav.export-config"
 
-    def parse(ctx, param, value):
-        if value is None:
-            return None
-        parts = value.split(",")
+
+class Numbers(click.ParamType):
+    """``A,B,...`` on the command line (or a YAML list in a --config file) as a tuple of floats.
+
+    Example: ``Numbers("X,Y,THETA").convert("0.1,0,1.5", None, None) == (0.1, 0.0, 1.5)``.
+    """
+
+    def __init__(self, names: str):
+        self.names, self.want = names, len(names.split(","))
+        self.name = names
+        self.expected = f"a list of {self.want} numbers {names}"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            value = list(value)
+        parts = value.split(",") if isinstance(value, str) else value
         try:
-            if len(parts) != len(want):
+            if not isinstance(parts, list) or len(parts) != self.want:
                 raise ValueError
-            return tuple(float(p) for p in parts)
+            out = []
+            for p in parts:
+                if isinstance(p, bool) or not isinstance(p, (str, int, float)):
+                    raise ValueError
+                x = float(p)
+                if x != x or x in (float("inf"), float("-inf")):
+                    raise ValueError
+                out.append(x)
+            return tuple(out)
         except ValueError:
-            raise click.BadParameter(f"expected {names} ({len(want)} numbers), got {value!r}"
-                                     ) from None
-
-    return parse
+            self.fail(f"expected {self.names} ({self.want} finite numbers), got {value!r}",
+                      param, ctx)
 
 
 @click.group(name="ceilnav-export",
@@ -50,11 +69,12 @@ export = main  # the group under the name the lead registers
 @main.command("camera-info", help="Write the lens of CALIB (calib.yaml) as a ROS camera_info "
                                   "YAML. Only the lens travels: mount, tilt, mirroring and h_m "
                                   "are recorded in a comment.")
-@click.argument("calib_path", type=_in)
-@_out
+@click.argument("calib_path", type=_in, required=False)
+@_out_later
 @click.option("--camera-name", default="ceilnav", show_default=True, help="camera_name key.")
 @force_option
 @user_errors
+@settings_file(CONFIG, ["camera_name"], section="camera-info", required=["calib_path", "output"])
 def camera_info_cmd(calib_path, output, camera_name, force):
     from ceilnav.formats import read_calib
     from ceilnav.formats.atomic import check_writable
@@ -69,19 +89,22 @@ def camera_info_cmd(calib_path, output, camera_name, force):
 @main.command("calib-from-camera-info",
               help="Build a calib.yaml from a ROS camera_info YAML plus what it cannot hold: "
                    "the mount on the robot, the ceiling depth and the mirroring.")
-@click.argument("camera_info_path", type=_in)
-@click.option("--mount", required=True, callback=_numbers("X,Y,THETA"), metavar="X,Y,THETA",
+@click.argument("camera_info_path", type=_in, required=False)
+@click.option("--mount", type=Numbers("X,Y,THETA"), metavar="X,Y,THETA",
               help="Optical centre in the robot frame (m) and direction of image +u (rad).")
 @click.option("--mount-z", type=float, default=None,
               help="Height of the optical centre above the floor (m), if known.")
-@click.option("--h", "h_m", required=True, type=click.FloatRange(min=0, min_open=True),
+@click.option("--h", "h_m", type=click.FloatRange(min=0, min_open=True),
               help="Optical centre to ceiling distance (m).")
 @click.option("--mirrored", is_flag=True, help="The image is a reflection (flipped image).")
-@click.option("--tilt", callback=_numbers("ROLL,PITCH"), metavar="ROLL,PITCH", default=None,
+@click.option("--tilt", type=Numbers("ROLL,PITCH"), metavar="ROLL,PITCH", default=None,
               help="Camera tilt in radians (default 0,0).")
-@_out
+@_out_later
 @force_option
 @user_errors
+@settings_file(CONFIG, ["mount", "mount_z", "h_m", "mirrored", "tilt"],
+               section="calib-from-camera-info", required=["camera_info_path", "mount", "h_m",
+                                                           "output"])
 def calib_from_camera_info_cmd(camera_info_path, mount, mount_z, h_m, mirrored, tilt, output,
                                force):
     from ceilnav.camera import Mount
@@ -99,11 +122,12 @@ def calib_from_camera_info_cmd(camera_info_path, mount, mount_z, h_m, mirrored, 
 
 @main.command("tum", help="Write POSES (poses.csv) as a TUM trajectory (timestamp tx ty tz qx "
                           "qy qz qw) for evo; lost frames are skipped.")
-@click.argument("poses_path", type=_in)
-@_out
+@click.argument("poses_path", type=_in, required=False)
+@_out_later
 @click.option("--skip-ambiguous", is_flag=True, help="Also leave out ambiguous frames.")
 @force_option
 @user_errors
+@settings_file(CONFIG, ["skip_ambiguous"], section="tum", required=["poses_path", "output"])
 def tum_cmd(poses_path, output, skip_ambiguous, force):
     from ceilnav.formats import read_poses
     from ceilnav.formats.atomic import check_writable
@@ -165,6 +189,10 @@ def geojson_cmd(map_path, output, force):
     write_geojson(output, m, force=force)
     click.echo(f"{len(m)} crosses -> {output}")
 
+
+from cli.export_colmap_cmd import colmap_cmd  # noqa: E402  (its own file)
+
+main.add_command(colmap_cmd)
 
 if __name__ == "__main__":
     main()

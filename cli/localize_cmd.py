@@ -9,6 +9,7 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
+from ceilnav.errors import CeilnavError
 from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
 from ceilnav.formats.atomic import check_writable
 from ceilnav.localize_drive import localize_drive, with_detection_noise
@@ -53,6 +54,9 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
         detections = detect_with_progress(drive, calib, detector_config)
     else:
         detections = read_detections(det_path)
+        if len(detections) == 0:
+            raise CeilnavError(f"{det_path}: no cross detected in the drive: every frame would "
+                               "be lost")
     with tqdm(total=len(drive), desc="localize", unit="frame", disable=None) as bar:
         result = localize_drive(drive, calib, lmap, detections, config, bar.update)
     write_poses(output, result.poses, force=force)

@@ -8,7 +8,8 @@ import click
 from tqdm import tqdm
 
 from cli.common import force_option, user_errors
-from cli.survey_solve_cmd import solve
+from cli.config import settings_file
+from cli.survey_solve_cmd import CONFIG, solve
 
 
 @click.group(help="Survey a building's identical ceiling crosses (x, y, theta) by bundle "
@@ -26,6 +27,7 @@ def main():
 @click.option("--seed", type=int, default=0, show_default=True)
 @force_option
 @user_errors
+@settings_file(CONFIG, ["seed"], section="demo")
 def demo(out, seed, force):
     from cli.demo import run_demo
 
@@ -40,14 +42,18 @@ def demo(out, seed, force):
 @main.command(help="Write a simulated drive folder (rendered images, odometry) and its truth, "
                    "for trying the tools before a robot is ready. SCENARIO: bay, building, "
                    "multi-height, relocalization or board.")
-@click.argument("scenario")
-@click.argument("outdir", type=click.Path(path_type=Path))
+@click.argument("scenario", required=False)
+@click.argument("outdir", type=click.Path(path_type=Path), required=False)
 @click.option("--seed", type=int, default=0, show_default=True)
-@click.option("--fps", type=float, default=5.0, show_default=True, help="Frames per second.")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=5.0,
+              show_default=True, help="Frames per second.")
 @click.option("--mirrored", is_flag=True, help="A flipped image (the driver's flip option).")
-@click.option("--jobs", type=int, default=None, help="Rendering processes (default: 2).")
+@click.option("--jobs", type=click.IntRange(1, 64), default=None,
+              help="Rendering processes (default: 2).")
 @force_option
 @user_errors
+@settings_file(CONFIG, ["seed", "fps", "mirrored", "jobs"], section="simulate",
+               required=["scenario", "outdir"])
 def simulate(scenario, outdir, seed, fps, mirrored, jobs, force):
     from ceilnav.sim.scenarios import build_scenario, write_scenario
 
@@ -59,30 +65,49 @@ def simulate(scenario, outdir, seed, fps, mirrored, jobs, force):
 
 
 main.add_command(solve)
+main.add_command(__import__("cli.survey_report_cmd", fromlist=["report"]).report)
 
 
 @main.command(help="Detect the crosses in every frame of a drive (in parallel, with progress) "
                    "and write detections.csv (t, u, v, theta, sigma_px, score).")
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=True)
+@click.option("--drive", "drive_dir", type=click.Path(path_type=Path))
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path),
               help="calib.yaml: with it, centres are fitted in the undistorted ceiling plane.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
-              help="Detector settings (sample_configs/detector.yaml).")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True)
+              help="Detector settings (sample_configs/detector.yaml, format "
+                   "ceilnav.detector-config).")
+@click.option("--print-config", is_flag=True,
+              help="Print the effective detector settings (in pixels; sizes in metres need "
+                   "--calib) and exit.")
+@click.option("-o", "--output", type=click.Path(path_type=Path))
 @click.option("--debug-dir", type=click.Path(path_type=Path),
               help="Write every frame with its detections drawn here.")
-@click.option("--jobs", type=int, default=None, help="Processes (default: the cores, up to 2).")
+@click.option("--jobs", type=click.IntRange(1, 64), default=None,
+              help="Processes (default: the cores, up to 2).")
 @force_option
 @user_errors
-def detect(drive_dir, calib_path, config_path, output, debug_dir, jobs, force):
+def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, jobs, force):
     from ceilnav.formats import read_calib, read_drive, write_detections
     from ceilnav.formats.atomic import check_writable
     from cli.common import detect_with_progress
 
+    if print_config:
+        import yaml
+
+        from ceilnav.detect.config import DetectorConfig
+        from ceilnav.detect.settings import config_to_dict, read_detector_config
+
+        cam = read_calib(calib_path).camera if calib_path else None
+        cfg = read_detector_config(config_path, cam) if config_path else DetectorConfig()
+        click.echo(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), nl=False)
+        return
+    missing = [n for n, v in (("--drive", drive_dir), ("-o", output)) if v is None]
+    if missing:
+        raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)
     drive = read_drive(drive_dir)
     calib = read_calib(calib_path) if calib_path else None
-    det = detect_with_progress(drive, calib, config_path, jobs, debug_dir)
+    det = detect_with_progress(drive, calib, config_path, jobs, debug_dir, or_detections=False)
     write_detections(output, det, force=force)
     per = len(det) / max(len(drive), 1)
     click.echo(f"{len(drive)} frames: {len(det)} crosses ({per:.1f} per frame) -> {output}"

@@ -2,49 +2,90 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from pathlib import Path
 
 import click
 import numpy as np
 from tqdm import tqdm
 
-from cli.common import force_option, user_errors
+from ceilnav.errors import CeilnavError
+from cli.common import detect_with_progress, force_option, user_errors
+from cli.config import settings_file
+
+
+CONFIG = "ceilnav.survey-config"  # sample_configs/survey.yaml: sections solve, simulate, demo
+_pos = click.FloatRange(min=0, min_open=True)
+_prob = click.FloatRange(0, 1, min_open=True, max_open=True)
+# the defaults of survey.solve.SurveyOptions (tests/test_cli_config.py checks they agree)
+SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_alpha",
+                  "odometry_inflate", "huber_k", "outlier_p", "min_observations", "merge_m",
+                  "merge_deg", "max_rounds", "max_iterations", "anchor_sigma_xy",
+                  "anchor_sigma_theta_deg", "align_tol_m", "align_tol_deg", "unseen_margin_px",
+                  "refine_existing", "pose_covariances", "jobs"]
 
 
 @click.command("solve", help="Survey the building's crosses (x, y, theta, covariance) from a drive "
                              "by bundle adjustment over every pose and cross; writes a map.")
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=True,
+@click.option("--drive", "drive_dir", type=click.Path(path_type=Path),
               help="Drive folder (frames.csv, odometry.csv, images).")
-@click.option("--calib", "calib_path", type=click.Path(path_type=Path), required=True,
-              help="calib.yaml")
+@click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
               help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
+@click.option("--detector-config", type=click.Path(path_type=Path),
+              help="Detector settings (sample_configs/detector.yaml), when detecting.")
+@click.option("--jobs", type=click.IntRange(1, 64), default=None,
+              help="Detection processes (default: the cores, up to 2).")
 @click.option("--anchors", "anchors_path", type=click.Path(path_type=Path),
               help="A ceilnav.map of known crosses in the building's frame (the gauge).")
 @click.option("--map", "existing_path", type=click.Path(path_type=Path),
               help="An existing map to extend: its crosses stay fixed, new ones are added.")
 @click.option("--refine-existing", is_flag=True,
               help="With --map: let the existing crosses move (priors with their covariance).")
-@click.option("-o", "--output", type=click.Path(path_type=Path), required=True,
-              help="map.yaml to write.")
+@click.option("-o", "--output", type=click.Path(path_type=Path), help="map.yaml to write.")
 @click.option("--poses", "poses_path", type=click.Path(path_type=Path),
               help="Also write the solved robot poses (poses.csv).")
 @click.option("--pose-covariances", is_flag=True, help="With --poses: fill the covariance columns.")
 @click.option("--report", "report_dir", type=click.Path(path_type=Path),
               help="Folder for summary.txt, landmarks.csv and map.png.")
-@click.option("--sigma-px", type=float, default=None,
-              help="Detection centre sigma in pixels (default 0.3, or the sigma_px column).")
-@click.option("--sigma-theta-deg", type=float, default=None,
-              help="Image-angle sigma of a detection in degrees (default 0.5).")
-@click.option("--odometry-alpha", type=float, nargs=4, default=None,
+@click.option("--sigma-px", type=_pos, default=0.3, show_default=True,
+              help="Detection centre sigma in pixels (a sigma_px column of the detections wins).")
+@click.option("--sigma-theta-deg", type=_pos, default=0.5, show_default=True,
+              help="Image-angle sigma of a detection in degrees.")
+@click.option("--odometry-alpha", type=click.FloatRange(min=0), nargs=4,
+              default=(0.002, 0.0005, 0.0004, 0.0001), show_default=True,
               help="Odometry noise alpha1..alpha4 (Probabilistic Robotics model).")
+@click.option("--odometry-inflate", type=_pos, default=1.0, show_default=True,
+              help="Scale of the odometry covariance in the bundle adjustment.")
+@click.option("--huber-k", type=_pos, default=3.0, show_default=True,
+              help="Huber threshold on the whitened detection residual norm.")
+@click.option("--outlier-p", type=_prob, default=1e-4, show_default=True,
+              help="Verification gate: chi-square tail probability (3 dof).")
+@click.option("--min-observations", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Detections a cross needs to be kept.")
+@click.option("--merge-m", type=_pos, default=0.05, show_default=True,
+              help="Crosses closer than this (and --merge-deg) are merged.")
+@click.option("--merge-deg", type=_pos, default=2.0, show_default=True)
+@click.option("--max-rounds", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Solve / verify rounds.")
+@click.option("--max-iterations", type=click.IntRange(min=1), default=50, show_default=True,
+              help="Levenberg-Marquardt iterations per solve.")
+@click.option("--anchor-sigma-xy", type=_pos, default=1e-4, show_default=True,
+              help="Prior sigma (m) of anchors without a covariance of their own.")
+@click.option("--anchor-sigma-theta-deg", type=_pos, default=0.01, show_default=True)
+@click.option("--align-tol-m", type=_pos, default=0.25, show_default=True,
+              help="Matching the survey to anchors / an existing map: distance tolerance.")
+@click.option("--align-tol-deg", type=_pos, default=3.0, show_default=True)
+@click.option("--unseen-margin-px", type=click.FloatRange(min=0), default=40.0,
+              show_default=True, help="An existing cross this far inside an image is expected.")
 @force_option
 @user_errors
-def solve(drive_dir, calib_path, det_path, anchors_path, existing_path, refine_existing, output,
-          poses_path, pose_covariances, report_dir, sigma_px, sigma_theta_deg, odometry_alpha,
-          force):
-    from ceilnav.errors import CeilnavError
+@settings_file(CONFIG, SOLVE_SETTINGS, section="solve", required=["drive_dir", "calib_path",
+                                                                  "output"])
+def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, existing_path,
+          refine_existing, output, poses_path, pose_covariances, report_dir, sigma_px,
+          sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
+          min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
+          anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
     from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
                                  write_poses)
     from ceilnav.formats.atomic import check_writable
@@ -57,23 +98,28 @@ def solve(drive_dir, calib_path, det_path, anchors_path, existing_path, refine_e
     check_writable(output, force)  # fail before the work, not after
     if poses_path:
         check_writable(poses_path, force)
-    opts = SurveyOptions(refine_existing=refine_existing,
-                         pose_covariances=bool(poses_path and pose_covariances))
-    if sigma_px is not None:
-        if sigma_px <= 0:
-            raise CeilnavError(f"--sigma-px: expected a positive number, got {sigma_px}")
-        opts = replace(opts, sigma_px=sigma_px)
-    if sigma_theta_deg is not None:
-        if sigma_theta_deg <= 0:
-            raise CeilnavError(f"--sigma-theta-deg: expected a positive number, got "
-                               f"{sigma_theta_deg}")
-        opts = replace(opts, sigma_theta=float(np.radians(sigma_theta_deg)))
-    if odometry_alpha is not None:
-        opts = replace(opts, odometry_noise=OdometryNoise(alpha=tuple(odometry_alpha)))
+    rad = np.radians
+    opts = SurveyOptions(
+        sigma_px=sigma_px, sigma_theta=float(rad(sigma_theta_deg)),
+        odometry_noise=OdometryNoise(alpha=tuple(odometry_alpha)),
+        odometry_inflate=odometry_inflate, huber_k=huber_k, outlier_p=outlier_p,
+        min_observations=min_observations, merge_m=merge_m, merge_rad=float(rad(merge_deg)),
+        max_rounds=max_rounds, max_iterations=max_iterations, anchor_sigma_xy=anchor_sigma_xy,
+        anchor_sigma_theta=float(rad(anchor_sigma_theta_deg)), align_tol_m=align_tol_m,
+        align_tol_rad=float(rad(align_tol_deg)), refine_existing=refine_existing,
+        pose_covariances=bool(poses_path and pose_covariances),
+        unseen_margin_px=unseen_margin_px)
     drive, calib = read_drive(drive_dir), read_calib(calib_path)
-    detections = read_detections(det_path) if det_path else None
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
+    if det_path:
+        detections = read_detections(det_path)
+    else:
+        if drive.odometry is None:  # say so before the detector's long run
+            raise CeilnavError(f"{drive.folder}: survey solve needs wheel odometry "
+                               "(odometry.csv)")
+        detections = detect_with_progress(drive, calib, detector_config, jobs)
+    check_survey_input(drive, detections, det_path)
     bars = {}
 
     def progress(step, n):
@@ -88,6 +134,11 @@ def solve(drive_dir, calib_path, det_path, anchors_path, existing_path, refine_e
     finally:
         for b in bars.values():
             b.close()
+    if anchors is None and existing is None and len(result.map) < 2:
+        raise CeilnavError(
+            f"{det_path or drive.folder}: {_found(result)} in the whole drive (a cross needs "
+            f"{min_observations} detections): a survey needs at least 2; is it the right "
+            "detections file, or did the drive pass under the crosses?")
     write_map(output, result.map, force=force)
     if poses_path:
         write_poses(poses_path, result.poses, force=force)
@@ -96,3 +147,30 @@ def solve(drive_dir, calib_path, det_path, anchors_path, existing_path, refine_e
     click.echo(result.summary())
     click.echo(f"map: {output}" + (f"; poses: {poses_path}" if poses_path else "")
                + (f"; report: {report_dir}/" if report_dir else ""))
+
+
+def check_survey_input(drive, detections, det_path=None) -> None:
+    """Refuse, before the long run, a survey that cannot be solved: no detection at all, or a
+    drive whose odometry has gaps (its pieces would share no odometry; the error says which
+    frames)."""
+    if len(detections) == 0:
+        raise CeilnavError(f"{det_path or drive.folder}: no crosses detected in the drive: "
+                           "nothing to survey")
+    if drive.odometry is None:
+        return
+    pieces = drive.frames_between_gaps()
+    if len(pieces) > 1:
+        t = drive.frame_times
+        span = [f"frames {a}-{b} (t {t[a]:g}-{t[b]:g} s)" for a, b in pieces]
+        gaps = ", ".join(f"{t0:g}-{t1:g} s" for t0, t1 in drive.odometry_gaps())
+        raise CeilnavError(
+            f"{drive.folder / 'odometry.csv'}: the drive falls apart into {len(pieces)} pieces "
+            f"that share no odometry: {', '.join(span)} (no odometry at {gaps}); survey each "
+            "piece as its own drive, or record the drive again")
+
+
+def _found(result) -> str:
+    if len(result.map) == 0:
+        return "no cross was seen often enough"
+    n = int(result.landmark_n_obs[0]) if len(result.landmark_n_obs) else 0
+    return f"only one cross ({result.map.ids[0]}, {n} detections) was found"

@@ -211,7 +211,8 @@ def test_report_files(tmp_path, real_detections):
                             uncertainty_distance_m=np.inf, uncertainty_grid_n=(8, 7),
                             image_paths=real_detections.paths)
     written = write_report(result, tmp_path / "rep")
-    assert sorted(p.name for p in written) == ["report.json", "residuals.png", "uncertainty.png"]
+    assert sorted(p.name for p in written) == ["report.html", "report.json", "residuals.png",
+                                               "uncertainty.png"]
     rep = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert rep["n_images"] == 25 and rep["n_points"] == 1100
     assert rep["rms_px"] == pytest.approx(result.rms_px)

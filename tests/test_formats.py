@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import random
 import textwrap
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from ceilnav.formats import (Calibration, Detections, Map, Poses, atomic_write_b
                              write_poses)
 from ceilnav.seed import image_from_world
 
-FUZZ_EXAMPLES = 300  # per fuzz test; raise it for a longer soak
+FUZZ_EXAMPLES = 2000  # per fuzz test (issue #6: several thousand per reader); raise for a soak
 
 RNG_SEED = 20261214
 
@@ -719,32 +720,81 @@ YAML_TOKENS = ["format", "version", "ceilnav.map", "ceilnav.calib", "landmarks",
                "  ", "1", "-2.5", "1e9", "10e400", ".nan", ".inf", "null", "true", "&a", "*a",
                "!!python/object:os.system", "2001-13-45", "'", '"', "#", "\t", "?", "|", ">"]
 
-csv_text = st.lists(st.sampled_from(CSV_TOKENS), max_size=60).map("".join)
-yaml_text = st.lists(st.sampled_from(YAML_TOKENS), max_size=60).map("".join)
-scalar = st.one_of(st.none(), st.booleans(), st.integers(-10**30, 10**30),
-                   st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8))
-value = st.recursive(scalar, lambda kids: st.one_of(
-    st.lists(kids, max_size=4), st.dictionaries(st.sampled_from(YAML_TOKENS[:28]), kids,
-                                                max_size=5)), max_leaves=20)
+
+# Documents are built from a hypothesis-drawn seed by plain Python (random.Random): drawing
+# thousands of nested documents through hypothesis's own recursive strategies costs ~15 ms each,
+# this ~0.1 ms, and the runs stay derandomized (the seeds are hypothesis's, fixed).
+_TEXTS = ["", "a", "x y", "1e-3", "nan", ".inf", "ceilnav.map", "ceilnav.calib", "opencv",
+          "cameramodel", "\u00e9", "\x00", "-", "9" * 40]
+_FLOATS = [0.0, -0.0, 1.0, -2.5, 0.5, 1e-310, 1e300, 1.7e308, float("nan"), float("inf"),
+           -float("inf"), 3.0, 2.8, 640.0, 1e9]
+_KEYS = YAML_TOKENS[:28]
 
 
-def _doc(fmt):
-    return st.fixed_dictionaries(
-        {"format": st.one_of(st.just(fmt), scalar), "version": st.one_of(st.just(1), scalar)},
-        optional={k: value for k in YAML_TOKENS[4:28]})
+def _scalar(r: random.Random):
+    k = r.randrange(7)
+    if k == 0:
+        return None
+    if k == 1:
+        return r.random() < 0.5
+    if k == 2:
+        return r.choice([0, 1, -1, 2, 3, 480, 640, 10 ** 30, -(10 ** 30), 2 ** 63])
+    if k == 3:
+        return r.choice(_FLOATS)
+    if k == 4:
+        return r.uniform(-1e3, 1e3)
+    return r.choice(_TEXTS)
+
+
+def _value(r: random.Random, depth: int = 0):
+    k = r.randrange(5) if depth < 3 else 0
+    if k <= 2:
+        return _scalar(r)
+    if k == 3:
+        return [_value(r, depth + 1) for _ in range(r.randrange(5))]
+    return {r.choice(_KEYS): _value(r, depth + 1) for _ in range(r.randrange(6))}
+
+
+def _random_doc(r: random.Random, fmt: str) -> dict:
+    doc = {"format": fmt if r.random() < 0.8 else _scalar(r),
+           "version": 1 if r.random() < 0.8 else _scalar(r)}
+    for key in YAML_TOKENS[4:28]:
+        if r.random() < 0.3:
+            doc[key] = _value(r)
+    return doc
+
+
+seeds = st.integers(0, 2 ** 32 - 1).map(random.Random)
+
+
+def _tokens(tokens):
+    """Text of up to 60 tokens, picked by a seeded random.Random."""
+    return seeds.map(lambda r: "".join(r.choices(tokens, k=r.randrange(61))))
+
+
+csv_text = _tokens(CSV_TOKENS)
+yaml_text = _tokens(YAML_TOKENS)
+
+
+def _frames_csv(r: random.Random) -> str:
+    rows = [(r.choice(["0", "1", "0.5", "2", "nan", "x", ""]),
+             r.choice(["a.png", "b.png", "", "/a.png", "..", "x"])) for _ in range(r.randrange(6))]
+    return "t,image\n" + "".join(f"{a},{b}\n" for a, b in rows)
 
 
 @st.composite
 def landmark_docs(draw):
-    doc = draw(_doc("ceilnav.map"))
-    lm = st.fixed_dictionaries({}, optional={k: st.one_of(scalar, value) for k in
-                                             ("id", "x", "y", "theta", "z", "cov")})
-    doc["landmarks"] = draw(st.one_of(st.lists(lm, max_size=4), value))
+    r = draw(seeds)
+    doc = _random_doc(r, "ceilnav.map")
+    keys = ("id", "x", "y", "theta", "z", "cov")
+    lm = lambda: {k: (_value(r) if r.random() < 0.5 else r.uniform(-10, 10))
+                  for k in keys if r.random() < 0.8}
+    doc["landmarks"] = [lm() for _ in range(r.randrange(5))] if r.random() < 0.8 else _value(r)
     return doc
 
 
 def calib_docs():
-    return _doc("ceilnav.calib")
+    return seeds.map(lambda r: _random_doc(r, "ceilnav.calib"))
 
 
 VALID_MAP = {"format": "ceilnav.map", "version": 1, "landmarks": [
@@ -762,26 +812,32 @@ def leaf_paths(node, prefix=()):
             yield from leaf_paths(v, prefix + (k,))
 
 
-@st.composite
-def mutated(draw, doc):
+def mutated(doc):
     """A valid document with one or two keys replaced by random values or deleted."""
     import copy
 
-    doc = copy.deepcopy(doc)
-    for _ in range(draw(st.integers(1, 2))):
-        paths = list(leaf_paths(doc))
-        if not paths:
-            break
-        path = draw(st.sampled_from(paths))
-        node = doc
-        for k in path[:-1]:
-            node = node[k]
-        if draw(st.booleans()) and isinstance(node, dict):
-            del node[path[-1]]
-        else:
-            node[path[-1]] = draw(st.one_of(scalar, value, st.floats(1e-310, 1e-300),
-                                            st.floats(1e300, 1e308)))
-    return doc
+    def build(r: random.Random):
+        d = copy.deepcopy(doc)
+        for _ in range(r.randint(1, 2)):
+            paths = list(leaf_paths(d))
+            if not paths:
+                break
+            path = r.choice(paths)
+            node = d
+            for k in path[:-1]:
+                node = node[k]
+            if r.random() < 0.5 and isinstance(node, dict):
+                del node[path[-1]]
+            else:
+                node[path[-1]] = _value(r)
+        return d
+
+    return seeds.map(build)
+
+
+def dump(doc) -> str:
+    """YAML text of a document (libyaml's emitter when there, as the readers use its parser)."""
+    return yaml.dump(doc, Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper))
 
 
 def only_ceilnav_errors(fn):
@@ -815,7 +871,7 @@ def test_fuzz_readers_raise_only_ceilnav_errors(fuzz_dir, reader, data):
 @given(doc=landmark_docs())
 def test_fuzz_map_documents(fuzz_dir, doc):
     p = fuzz_dir / "map.yaml"
-    p.write_text(yaml.safe_dump(doc))
+    p.write_text(dump(doc))
     only_ceilnav_errors(lambda: read_map(p))
 
 
@@ -823,7 +879,7 @@ def test_fuzz_map_documents(fuzz_dir, doc):
 @given(doc=mutated(VALID_MAP))
 def test_fuzz_map_mutations(fuzz_dir, doc):
     p = fuzz_dir / "map.yaml"
-    p.write_text(yaml.safe_dump(doc))
+    p.write_text(dump(doc))
     only_ceilnav_errors(lambda: read_map(p))
 
 
@@ -831,7 +887,7 @@ def test_fuzz_map_mutations(fuzz_dir, doc):
 @given(doc=mutated(yaml.safe_load(textwrap.dedent(CALIB_TEXT))))
 def test_fuzz_calib_mutations(fuzz_dir, doc):
     p = fuzz_dir / "calib.yaml"
-    p.write_text(yaml.safe_dump(doc))
+    p.write_text(dump(doc))
     only_ceilnav_errors(lambda: read_calib(p))
 
 
@@ -839,15 +895,12 @@ def test_fuzz_calib_mutations(fuzz_dir, doc):
 @given(doc=calib_docs())
 def test_fuzz_calib_documents(fuzz_dir, doc):
     p = fuzz_dir / "calib.yaml"
-    p.write_text(yaml.safe_dump(doc))
+    p.write_text(dump(doc))
     only_ceilnav_errors(lambda: read_calib(p))
 
 
 @FUZZ
-@given(frames=st.one_of(csv_text, st.lists(
-    st.tuples(st.sampled_from(["0", "1", "0.5", "2", "nan", "x", ""]),
-              st.sampled_from(["a.png", "b.png", "", "/a.png", "..", "x"])), max_size=5).map(
-    lambda rows: "t,image\n" + "".join(f"{a},{b}\n" for a, b in rows))),
+@given(frames=st.one_of(csv_text, seeds.map(_frames_csv)),
     odometry=st.one_of(st.none(), csv_text, st.just("t,x,y,theta\n0,0,0,0\n1,1,1,1\n")),
     query=st.floats(allow_nan=True, allow_infinity=True))
 def test_fuzz_drive(fuzz_dir, frames, odometry, query):

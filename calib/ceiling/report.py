@@ -7,6 +7,7 @@
 - ``residuals.png``: pixel residuals (projected - detected) over the image as vectors, their
   scatter, and histograms of u, v and the angle residual.
 - ``trajectory.png``: the estimated robot path over the known crosses.
+- ``report.html``: all of the above on one self-contained page (ceilnav.report_html).
 
 Every file is written atomically and an existing one is only replaced with ``force``.
 
@@ -24,10 +25,11 @@ import numpy as np
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text, check_writable
+from ceilnav.report_html import HtmlReport
 
 from calib.ceiling.calibrate import CeilingCalibration
 
-REPORT_FILES = ("report.md", "report.json", "residuals.png", "trajectory.png")
+REPORT_FILES = ("report.md", "report.json", "residuals.png", "trajectory.png", "report.html")
 
 
 def check_report_writable(folder, force: bool = False) -> Path:
@@ -91,6 +93,33 @@ def report_markdown(cal: CeilingCalibration, check=None) -> str:
     return "\n".join(lines)
 
 
+def report_page(cal: CeilingCalibration, residuals_png: bytes, trajectory_png: bytes,
+                check=None, inputs: dict | None = None) -> HtmlReport:
+    """The HTML page: the same content as report.md, the plots embedded."""
+    page = HtmlReport("calib ceiling report", inputs=dict(inputs or {}))
+    page.heading("Parameters")
+    page.table(["parameter", "value", "sigma"], cal.table_rows())
+    page.text(f"Detections used: {len(cal.det_frame)} of {cal.n_detections}; reprojection RMS "
+              f"{cal.rms_px:.3f} px; estimated noise {cal.sigma_px:.3f} px, "
+              f"{np.degrees(cal.sigma_theta):.3f} deg.")
+    if cal.not_observable:
+        page.heading("Not determined by this drive")
+        page.table(["parameter", "why"], list(cal.not_observable.items()))
+    if cal.warnings:
+        page.heading("Warnings")
+        for w in cal.warnings:
+            page.text(w, css_class="flag")
+    if check is not None:
+        page.heading("Check (the runtime localizer with this calibration)")
+        page.table(["quantity", "value"], check.rows())
+    page.heading("Plots")
+    page.figure("residuals.png", residuals_png, "Pixel residuals (projected - detected) over "
+                "the image (scaled), their scatter, and histograms of du, dv.")
+    page.figure("trajectory.png", trajectory_png, "The estimated robot path over the known "
+                "crosses.")
+    return page
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=90)
@@ -150,14 +179,20 @@ def _plot_trajectory(cal: CeilingCalibration, known_map) -> bytes:
 
 
 def write_report(cal: CeilingCalibration, folder, force: bool = False, check=None,
-                 known_map=None) -> list[Path]:
-    """Write the report files into ``folder`` (created); returns their paths."""
+                 known_map=None, inputs: dict | None = None) -> list[Path]:
+    """Write the report files into ``folder`` (created); returns their paths.
+
+    inputs: name -> value for the HTML page's header (the command's inputs).
+    """
     folder = check_report_writable(folder, force)
     folder.mkdir(parents=True, exist_ok=True)
     uv_used = cal.det_uv
     paths = [folder / n for n in REPORT_FILES]
     atomic_write_text(paths[0], report_markdown(cal, check), force=force)
     atomic_write_text(paths[1], json.dumps(report_dict(cal, check), indent=2) + "\n", force=force)
-    atomic_write_bytes(paths[2], _plot_residuals(cal, uv_used), force=force)
-    atomic_write_bytes(paths[3], _plot_trajectory(cal, known_map), force=force)
+    res_png, traj_png = _plot_residuals(cal, uv_used), _plot_trajectory(cal, known_map)
+    atomic_write_bytes(paths[2], res_png, force=force)
+    atomic_write_bytes(paths[3], traj_png, force=force)
+    report_page(cal, res_png, traj_png, check, inputs).write(folder, paths[4].name, force=force,
+                                                     write_images=False)
     return paths

@@ -5,6 +5,8 @@
 - ``residuals.png``: residual vectors (projected minus observed, scaled) at every board point over
   the image, outliers in red, and a histogram of the residual coordinates.
 - ``uncertainty.png``: mrcal's projection uncertainty over the image at the chosen distance.
+- ``report.html``: the summary, tables and plots on one self-contained page
+  (ceilnav.report_html).
 
 Example:
     >>> # print(summary_text(result)); write_report(result, "report/", force=True)
@@ -21,8 +23,9 @@ import numpy as np
 from calib.intrinsics.fit import IntrinsicsResult
 from calib.intrinsics.output import check_writable, write_atomic
 from ceilnav.errors import CeilnavError
+from ceilnav.report_html import HtmlReport
 
-REPORT_FILES = ("report.json", "residuals.png", "uncertainty.png")
+REPORT_FILES = ("report.json", "residuals.png", "uncertainty.png", "report.html")
 
 
 def _distance_label(d: float) -> str:
@@ -160,8 +163,44 @@ def _plot_uncertainty(result: IntrinsicsResult, path: str) -> None:
     plt.close(fig)
 
 
-def write_report(result: IntrinsicsResult, folder, force: bool = False) -> list[Path]:
-    """Write report.json, residuals.png and (with an uncertainty grid) uncertainty.png."""
+def report_page(result: IntrinsicsResult, pngs: dict, inputs: dict | None = None) -> HtmlReport:
+    """The HTML page: the printed summary, per-image table, uncertainty, the plots embedded.
+
+    pngs: file name -> PNG bytes of the plots written.
+    """
+    d = report_dict(result)
+    page = HtmlReport("calib intrinsics report", inputs=dict(inputs or {}))
+    page.heading("Summary")
+    page.preformatted(summary_text(result))
+    page.table(["quantity", "value"], [
+        ("lens model", d["lensmodel"]), ("image size", f"{d['image_size'][0]} x "
+                                                       f"{d['image_size'][1]}"),
+        ("intrinsics", ", ".join(f"{v:.6g}" for v in d["intrinsics"][:16])
+         + (" ..." if len(d["intrinsics"]) > 16 else "")),
+        ("RMS (px)", d["rms_px"]), ("points", d["n_points"]), ("outliers", d["n_outliers"]),
+        ("images without a board", ", ".join(d["failed_images"]) or "none")])
+    if "uncertainty" in d:
+        u = d["uncertainty"]
+        page.heading(f"Projection uncertainty at {_distance_label(result.uncertainty.distance_m)}")
+        page.table(["worst-direction 1-sigma", "px"],
+                   [("centre", u["center_px"]), ("median", u["median_px"]), ("min", u["min_px"]),
+                    ("max", u["max_px"])])
+    page.heading("Plots")
+    captions = {"residuals.png": "Residuals (projected - observed) at every board point, "
+                                 "scaled; outliers red; histogram of the residual coordinates.",
+                "uncertainty.png": "mrcal's projection uncertainty over the image."}
+    for name, png in pngs.items():
+        page.figure(name, png, captions.get(name, name))
+    page.heading("Per image")
+    page.table(["image", "rms (px)", "inlier points"],
+               [(p["image"], p["rms_px"], p["n_inliers"]) for p in d["per_image"]])
+    return page
+
+
+def write_report(result: IntrinsicsResult, folder, force: bool = False,
+                 inputs: dict | None = None) -> list[Path]:
+    """Write report.json, residuals.png, (with an uncertainty grid) uncertainty.png and
+    report.html (inputs: name -> value for its header)."""
     folder = check_report_writable(folder, force)
     folder.mkdir(parents=True, exist_ok=True)
     text = json.dumps(report_dict(result), indent=1)
@@ -170,4 +209,7 @@ def write_report(result: IntrinsicsResult, folder, force: bool = False) -> list[
     if result.uncertainty is not None:
         written.append(write_atomic(folder / "uncertainty.png",
                                     lambda t: _plot_uncertainty(result, t), force))
+    pngs = {p.name: p.read_bytes() for p in written if p.suffix == ".png"}
+    page = report_page(result, pngs, inputs)
+    written.append(page.write(folder, "report.html", force=force, write_images=False))
     return written

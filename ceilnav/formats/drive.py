@@ -8,11 +8,16 @@
       img/000000.png ...
 
 Reading checks the headers, the numbers, that times strictly increase (naming the line) and that
-every listed image exists (naming it); images are only decoded by ``Drive.load_image``.
+every listed image exists (naming it); images are only decoded by ``Drive.load_image``. The
+odometry must not jump: between two samples the robot moves at most ``MAX_SPEED_M_S`` and turns
+at most ``MAX_TURN_RAD_S`` (steps under 5 cm and 0.1 rad always pass), else the error names the
+line (a reset or a corrupt row).
 
 ``Drive.odometry_at(t)`` interpolates the odometry linearly at times t, the heading unwrapped
 first (``np.unwrap``) and the result wrapped to [-pi, pi). Times outside the odometry's span by
-more than ``tol`` seconds are an error; within it the end pose is held.
+more than ``tol`` seconds are an error; within it the end pose is held. A time inside a gap of
+the odometry (no sample for more than ``max(ODOMETRY_MAX_GAP_S, 10 x the median interval)``) is
+an error too: interpolating across it would invent the motion (``Drive.odometry_gaps``).
 
 Example:
     >>> import tempfile, pathlib, numpy as np
@@ -42,6 +47,9 @@ ODOMETRY_CSV = "odometry.csv"
 FRAMES_COLUMNS = ["t", "image"]
 ODOMETRY_COLUMNS = ["t", "x", "y", "theta"]
 ODOMETRY_TIME_TOL = 1e-3  # s: how far outside the odometry's span odometry_at may be asked
+ODOMETRY_MAX_GAP_S = 1.0  # s: a longer interval without odometry is a gap (or 10 x the median)
+MAX_SPEED_M_S = 5.0  # faster between two odometry samples is a jump
+MAX_TURN_RAD_S = 10.0
 
 
 @dataclass(eq=False)
@@ -77,12 +85,47 @@ class Drive:
         outside = ~((t >= lo - tol) & (t <= hi + tol))  # also catches NaN
         if np.any(outside):
             bad = float(t[np.flatnonzero(outside)[0]])
-            raise FormatError(path, "t", f"odometry covering the time {bad!r} (it spans "
+            raise FormatError(path, "t", f"odometry covering the time {round(bad, 6)!r} (it spans "
                               f"[{lo!r}, {hi!r}] s, tolerance {tol:g} s)", None)
+        for t0, t1 in self.odometry_gaps():
+            inside = (t > t0 + tol) & (t < t1 - tol)
+            if np.any(inside):
+                k = int(inside.sum())
+                raise FormatError(path, "t", f"odometry without gaps where frames were recorded",
+                                  f"no sample from {t0:g} to {t1:g} s ({t1 - t0:.3g} s) while "
+                                  f"{k} frame{'s' if k > 1 else ''} (t {t[inside].min():g} to "
+                                  f"{t[inside].max():g} s) need it")
         theta = np.unwrap(odo[:, 3])
         out = np.stack([np.interp(t, odo[:, 0], odo[:, 1]),
                         np.interp(t, odo[:, 0], odo[:, 2]),
                         wrap_pi(np.interp(t, odo[:, 0], theta))], -1)
+        return out
+
+    def odometry_gaps(self, max_gap: float | None = None) -> list[tuple[float, float]]:
+        """The (t0, t1) intervals between odometry samples longer than ``max_gap`` seconds
+        (default: ``max(ODOMETRY_MAX_GAP_S, 10 x the median interval)``); [] without odometry."""
+        if self.odometry is None or len(self.odometry) < 2:
+            return []
+        dt = np.diff(self.odometry[:, 0])  # (M-1,)
+        if max_gap is None:
+            max_gap = max(ODOMETRY_MAX_GAP_S, 10.0 * float(np.median(dt)))
+        return [(float(self.odometry[i, 0]), float(self.odometry[i + 1, 0]))
+                for i in np.flatnonzero(dt > max_gap)]
+
+    def frames_between_gaps(self) -> list[tuple[int, int]]:
+        """The drive's pieces that share odometry: (first, last) frame index of each run of
+        frames between odometry gaps (frames inside a gap belong to none); one piece without
+        gaps."""
+        t = self.frame_times  # (N,)
+        gaps = self.odometry_gaps()
+        inside = np.zeros(len(t), bool)
+        for t0, t1 in gaps:
+            inside |= (t > t0) & (t < t1)
+        piece = np.searchsorted(np.array([g[1] for g in gaps]), t, side="right")  # (N,)
+        out = []
+        for p in np.unique(piece[~inside]):
+            idx = np.flatnonzero((piece == p) & ~inside)
+            out.append((int(idx[0]), int(idx[-1])))
         return out
 
     def load_image(self, i: int) -> np.ndarray:
@@ -95,6 +138,24 @@ class Drive:
             raise FormatError(path, None, "an image OpenCV can decode (PNG or JPEG)",
                               "an unreadable or corrupt file")
         return img
+
+
+def _check_jumps(table, odo: np.ndarray) -> None:
+    """No step between consecutive odometry rows faster than MAX_SPEED_M_S / MAX_TURN_RAD_S."""
+    if len(odo) < 2:
+        return
+    dt = np.diff(odo[:, 0])  # (M-1,) > 0 (checked before)
+    step = np.hypot(np.diff(odo[:, 1]), np.diff(odo[:, 2]))
+    turn = np.abs(wrap_pi(np.diff(odo[:, 3])))
+    with np.errstate(over="ignore", invalid="ignore"):
+        bad = ((step > 0.05) & (step > MAX_SPEED_M_S * dt)) | (
+            (turn > 0.1) & (turn > MAX_TURN_RAD_S * dt))
+    if np.any(bad):
+        i = int(np.flatnonzero(bad)[0]) + 1
+        raise FormatError(table.path, f"line {table.lines[i]}", "smooth odometry (at most "
+                          f"{MAX_SPEED_M_S:g} m/s and {MAX_TURN_RAD_S:g} rad/s)",
+                          f"a jump of {step[i - 1]:.3g} m and {turn[i - 1]:.3g} rad in "
+                          f"{dt[i - 1]:.3g} s since line {table.lines[i - 1]}")
 
 
 def _is_relative(name: str) -> bool:
@@ -134,6 +195,7 @@ def read_drive(folder) -> Drive:
         otable = read_csv(opath, ODOMETRY_COLUMNS, min_rows=1)
         odometry = np.stack([otable.numbers(c) for c in ODOMETRY_COLUMNS], -1)  # (M, 4)
         check_increasing(otable, odometry[:, 0])
+        _check_jumps(otable, odometry)
     return Drive(folder=folder, frame_times=t, image_paths=paths, odometry=odometry)
 
 

@@ -3,6 +3,7 @@
     DIR/summary.txt     what the command printed, plus the timings
     DIR/landmarks.csv   id, x, y, theta, n_obs, rms_px, sd_x, sd_y, sd_theta, flags
     DIR/map.png         the robot's path and the crosses, coloured by RMS residual
+    DIR/report.html     all of the above on one self-contained page (ceilnav.report_html)
 """
 
 from __future__ import annotations
@@ -13,10 +14,16 @@ import numpy as np
 
 from ceilnav.formats import atomic_write_bytes, atomic_write_text
 from ceilnav.formats.csvtable import format_csv
+from ceilnav.report_html import HtmlReport
+
+HEADER = ["id", "x", "y", "theta", "n_obs", "rms_px", "sd_x", "sd_y", "sd_theta", "flags"]
 
 
-def write_report(folder, result, force: bool = False) -> None:
-    """Write the report files of a SurveyResult into ``folder`` (created)."""
+def write_report(folder, result, force: bool = False, inputs: dict | None = None) -> None:
+    """Write the report files of a SurveyResult into ``folder`` (created).
+
+    inputs: name -> value for the HTML page's header (the command's inputs).
+    """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     text = result.summary(worst=10) + "\n" + "timings: " + ", ".join(
@@ -33,13 +40,20 @@ def write_report(folder, result, force: bool = False) -> None:
         rows.append([lid, float(lm.xyt[j, 0]), float(lm.xyt[j, 1]), float(lm.xyt[j, 2]), n_obs,
                      rms, float(sd[0]), float(sd[1]), float(sd[2]),
                      " ".join(result.flags.get(lid, []))])
-    atomic_write_text(folder / "landmarks.csv",
-                      format_csv(["id", "x", "y", "theta", "n_obs", "rms_px", "sd_x", "sd_y",
-                                  "sd_theta", "flags"], rows), force=force)
-    _plot(folder / "map.png", result, force)
+    atomic_write_text(folder / "landmarks.csv", format_csv(HEADER, rows), force=force)
+    png = _plot(result)
+    atomic_write_bytes(folder / "map.png", png, force=force)
+    page = HtmlReport("survey solve report", inputs=dict(inputs or {}))
+    page.heading("Summary")
+    page.preformatted(text)
+    page.figure("map.png", png, "The robot's path and the crosses, coloured by their RMS "
+                "reprojection residual; existing crosses not seen where the map says: red x.")
+    page.heading("Crosses (landmarks.csv)")
+    page.table(HEADER, rows)
+    page.write(folder, "report.html", force=force, write_images=False)
 
 
-def _plot(path, result, force):
+def _plot(result) -> bytes:
     import io
 
     import matplotlib
@@ -66,4 +80,4 @@ def _plot(path, result, force):
     buf = io.BytesIO()
     fig.savefig(buf, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue(), force=force)
+    return buf.getvalue()
