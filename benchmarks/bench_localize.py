@@ -1,6 +1,6 @@
 """Benchmark: global localization against growing maps, and the tracking step.
 
-Run: uv run python benchmarks/bench_localize.py [--quick] [--json out.json]
+Run: uv run python benchmarks/bench_localize.py [--quick] [--tracking-only] [--json out.json]
 
 Global localization: kidnapped-robot queries with 3 detections against random maps of 100 to
 100,000 crosses (density 0.8 per square metre). "correct" counts answers with status ok whose
@@ -9,8 +9,10 @@ frame along a drive, after the first frame. Baselines measured in the same run:
 - global localization: a brute-force matcher that tries every ordered map pair within the
   camera's footprint for one detection pair (what the pair index avoids), on the maps where it
   finishes in reasonable time;
-- tracking: the cost of the camera's unprojection of the same detections alone (mrcal), the
-  floor below which no step can go.
+- tracking: the cost of the camera's unprojection of the same detections alone (mrcal and the
+  arm-angle inversion), the floor below which no step can go; and one plain numpy EKF update
+  with the same 5 detections (np.linalg on the 3x3 blocks, einsum sums), the form the step
+  replaced.
 Single-threaded BLAS for stable timings.
 """
 
@@ -100,8 +102,8 @@ def bench_global(sizes, n_queries, rng):
 
 def bench_tracking(n_frames, rng):
     xyt = map_for_area(rng, 2000, density=1.2)
-    # a straight drive; at each frame keep exactly 5 detections
-    start = xyt[0, :2]
+    # a straight drive through the middle of the map; at each frame keep at most 5 detections
+    start = xyt[:, :2].mean(0) - [10.0, 0.0]
     truth = np.c_[start[0] + 0.05 * np.arange(n_frames) % 20, np.full(n_frames, start[1]),
                   np.full(n_frames, 0.2)]
     frames = []
@@ -111,33 +113,55 @@ def bench_tracking(n_frames, rng):
         frames.append((det.uv[:5], det.theta[:5]))
     loc = Localizer(xyt, CAM, config=LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH))
     loc.reset(truth[0], np.diag([1e-4, 1e-4, 1e-4]))
-    step_t, floor_t, n5, errs = [], [], 0, []
+    step_t, floor_t, ekf_t, errs = [], [], [], []
     for i, (pose, (uv, th)) in enumerate(zip(truth, frames)):
         t0 = time.perf_counter()
         out = loc.step(0.1 * i, pose, uv, th)
-        step_t.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        CAM.unproject(uv, th)
-        floor_t.append(time.perf_counter() - t0)
-        n5 += len(uv) == 5
+        dt = time.perf_counter() - t0
+        if i and len(uv) == 5:
+            step_t.append(dt)
+            t0 = time.perf_counter()
+            CAM.unproject(uv, th)
+            floor_t.append(time.perf_counter() - t0)
+            ekf_t.append(numpy_ekf_update(pose, rng))
         if out.pose is not None:
             e = out.pose - pose
             errs.append(np.hypot(e[0], e[1]))
-    return dict(frames=n_frames, frames_with_5=n5, median_us=1e6 * float(np.median(step_t[1:])),
-                p90_us=1e6 * float(np.percentile(step_t[1:], 90)),
-                unproject_only_median_us=1e6 * float(np.median(floor_t[1:])),
-                ratio_to_unproject=float(np.median(step_t[1:]) / np.median(floor_t[1:])),
+    med = float(np.median(step_t))
+    return dict(frames=n_frames, frames_with_5=len(step_t), median_us=1e6 * med,
+                p90_us=1e6 * float(np.percentile(step_t, 90)),
+                unproject_only_median_us=1e6 * float(np.median(floor_t)),
+                ratio_to_unproject=med / float(np.median(floor_t)),
+                numpy_ekf_update_median_us=1e6 * float(np.median(ekf_t)),
+                ratio_to_numpy_ekf_update=med / float(np.median(ekf_t)),
                 max_err_mm=1e3 * float(np.max(errs)))
+
+
+def numpy_ekf_update(pose, rng, k: int = 5) -> float:
+    """Seconds for one plain numpy EKF update of a pose with k cross detections (the baseline)."""
+    J = np.tile(np.array([[-1.0, 0.0, 0.3], [0.0, -1.0, -0.2], [0.0, 0.0, -1.0]]), (k, 1, 1))
+    R = np.tile(np.diag([1e-6, 1e-6, 1e-5]), (k, 1, 1))
+    r = rng.normal(0, 1e-3, (k, 3))
+    P0 = np.diag([1e-6, 1e-6, 1e-6])
+    t0 = time.perf_counter()
+    W = np.linalg.inv(R)
+    S = J @ P0 @ np.swapaxes(J, 1, 2) + R
+    np.einsum("ni,ni->n", r, np.linalg.solve(S, r[..., None])[..., 0])  # gating
+    JtW = np.einsum("nji,njk->nik", J, W)
+    H = np.linalg.inv(P0) + np.einsum("nij,njk->ik", JtW, J)
+    _ = pose - np.linalg.solve(H, np.einsum("nij,nj->i", JtW, r)), np.linalg.inv(H)
+    return time.perf_counter() - t0
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer queries and sizes")
     ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--tracking-only", action="store_true", help="skip global localization")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     sizes = [100, 1000, 10000] if args.quick else [100, 1000, 10000, 100000]
-    g = bench_global(sizes, 20 if args.quick else 100, rng)
+    g = [] if args.tracking_only else bench_global(sizes, 20 if args.quick else 100, rng)
     tr = bench_tracking(300 if args.quick else 2000, rng)
     print("| map crosses | indexed pairs | build (s) | median (ms) | p90 (ms) | correct | "
           "brute force, one pair (ms) |")
@@ -147,10 +171,13 @@ def main():
         print(f"| {r['map']} | {r['pairs']} | {r['build_s']:.2f} | {r['median_ms']:.2f} | "
               f"{r['p90_ms']:.2f} | {r['correct']} | {bf} |")
     print()
-    print(f"tracking step, 5 detections: median {tr['median_us']:.0f} us, p90 {tr['p90_us']:.0f} us;"
-          f" unprojection alone {tr['unproject_only_median_us']:.0f} us "
-          f"(step / unprojection = {tr['ratio_to_unproject']:.1f}); "
-          f"max error {tr['max_err_mm']:.2f} mm over {tr['frames']} frames")
+    print(f"tracking step, 5 detections ({tr['frames_with_5']} frames): median "
+          f"{tr['median_us']:.0f} us, p90 {tr['p90_us']:.0f} us; unprojection alone "
+          f"{tr['unproject_only_median_us']:.0f} us (step / unprojection = "
+          f"{tr['ratio_to_unproject']:.2f}); one plain numpy EKF update "
+          f"{tr['numpy_ekf_update_median_us']:.0f} us (step / numpy update = "
+          f"{tr['ratio_to_numpy_ekf_update']:.2f}); max error {tr['max_err_mm']:.2f} mm over "
+          f"{tr['frames']} frames")
     if args.json:
         with open(args.json, "w") as f:
             json.dump(dict(global_localization=g, tracking=tr), f, indent=2)

@@ -29,12 +29,13 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import mrcal
 import numpy as np
 
-from ceilnav.angles import quarter_diff, wrap_quarter
+from ceilnav.angles import QUARTER as _QUARTER, quarter_diff, wrap_quarter
 
 
 @dataclass(frozen=True)
@@ -94,7 +95,23 @@ def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
     wide lens). Then Newton's method on phi -> theta_i(phi): with d1 = A u(phi),
     d2 = A u(phi + pi/2) the arms' image angles move at d alpha_1/d phi = (d1 x d2)/|d1|^2 and
     d alpha_2/d phi = (d1 x d2)/|d2|^2, and their mean is the slope. Two steps reach 1e-13 rad.
+
+    A handful of detections (a tracking frame) is solved one by one in Python floats, the same
+    steps as the array form in real arithmetic (tests/test_model.py checks they agree to 1e-12
+    rad, and re-projected to 1e-9 px): below about
+    ``_SCALAR_MAX`` rows the array form's per-call overhead costs more than the loop.
     """
+    if len(theta_i) <= _SCALAR_MAX:
+        return _arm_angle_scalar(theta_i, dq_da, iterations)
+    return _arm_angle_arrays(theta_i, dq_da, iterations)
+
+
+_ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_SCALAR_MAX = 12  # rows up to which arm_angle_from_image loops in Python floats
+
+
+def _arm_angle_arrays(theta_i, dq_da, iterations: int = 2):
+    """arm_angle_from_image on arrays (N,): the general form."""
     a00, a01, a10, a11 = dq_da[:, 0, 0], dq_da[:, 0, 1], dq_da[:, 1, 0], dq_da[:, 1, 1]
     c, s = np.cos(theta_i), np.sin(theta_i)
     # B = det(A) A^-1 = [[a11, -a01], [-a10, a00]]: the back-mapped arm directions (up to scale)
@@ -109,6 +126,38 @@ def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
         slope = 0.5 * cross * (1 / (d1x * d1x + d1y * d1y) + 1 / (d2x * d2x + d2y * d2y))
         phi = phi - r / slope
     return wrap_quarter(phi)
+
+
+def _arm_angle_scalar(theta_i, dq_da, iterations: int = 2) -> np.ndarray:
+    """arm_angle_from_image one row at a time in Python floats (the same steps as the arrays).
+
+    For each arm direction (x, y) = |d| (cos alpha, sin alpha): ``(u, v) = (x^2 - y^2, 2 x y)`` is
+    (x + iy)^2, and ``exp(4i alpha) = (u^2 - v^2, 2 u v) / (u^2 + v^2)``; written out inline.
+    """
+    out = []
+    atan2, cos, sin, quarter, half = math.atan2, math.cos, math.sin, _QUARTER, _QUARTER / 2
+    for th, ((a00, a01), (a10, a11)) in zip(np.asarray(theta_i, float).tolist(),
+                                            np.asarray(dq_da, float).tolist()):
+        c, s = cos(th), sin(th)
+        x1, y1, x2, y2 = a11 * c - a01 * s, a00 * s - a10 * c, -a11 * s - a01 * c, a10 * s + a00 * c
+        half_cross = 0.5 * (a00 * a11 - a01 * a10)  # d1 x d2 = det(A) for every phi
+        for it in range(iterations + 1):
+            if it:
+                c, s = cos(phi), sin(phi)
+                x1, y1, x2, y2 = a00 * c + a01 * s, a10 * c + a11 * s, a01 * c - a00 * s, \
+                    a11 * c - a10 * s
+            xx1, yy1, xx2, yy2 = x1 * x1, y1 * y1, x2 * x2, y2 * y2
+            u1, v1, u2, v2 = xx1 - yy1, 2.0 * x1 * y1, xx2 - yy2, 2.0 * x2 * y2
+            n1, n2 = u1 * u1 + v1 * v1, u2 * u2 + v2 * v2
+            angle = (atan2(2.0 * u1 * v1 / n1 + 2.0 * u2 * v2 / n2,
+                           (u1 * u1 - v1 * v1) / n1 + (u2 * u2 - v2 * v2) / n2) / 4) % quarter
+            if it == 0:
+                phi = angle  # the start: back-mapped arms
+                continue
+            r = (angle - th + half) % quarter - half
+            phi = phi - r / (half_cross * (1.0 / (xx1 + yy1) + 1.0 / (xx2 + yy2)))
+        out.append(phi % quarter)
+    return np.array(out, float)
 
 
 @dataclass(frozen=True)
@@ -158,6 +207,8 @@ class Camera:
         if self.mirrored:
             R = R @ np.diag([1.0, -1.0, 1.0])
         object.__setattr__(self, "_R_robot_cam", R)
+        # (3, 2) the columns of R^T that ceiling points (per metre of depth) enter by
+        object.__setattr__(self, "_R_cam_robot_xy", np.ascontiguousarray(R.T[:, :2]))
 
     @classmethod
     def pinhole(cls, f, cx, cy, image_size, **kw) -> "Camera":
@@ -196,14 +247,16 @@ class Camera:
         return out
 
     # ----------------------------------------------------------------------------- world to image
-    def project(self, poses, landmarks, depth=None, get_gradients=False):
+    def project(self, poses, landmarks, depth=None, get_gradients=False,
+                get_depth_gradient=False):
         """Pixel position and image angle of crosses seen from robot poses.
 
         poses:     (N, 3) robot poses (x, y, theta), broadcast against landmarks.
         landmarks: (N, 3) crosses (x, y, theta).
         depth:     (N,) ceiling depth above the optical centre; default h_m.
         Returns q (N, 2) raw pixels and theta_i (N,) in [0, pi/2). With ``get_gradients`` also
-        dq_dpose (N, 2, 3) and dq_dlandmark (N, 2, 2) (with respect to the cross's x, y).
+        dq_dpose (N, 2, 3) and dq_dlandmark (N, 2, 2) (with respect to the cross's x, y); with
+        ``get_depth_gradient`` as well, dq_ddepth (N, 2) last (``dq/dp_robot`` along z).
         """
         poses = np.atleast_2d(np.asarray(poses, float))
         landmarks = np.atleast_2d(np.asarray(landmarks, float))
@@ -232,6 +285,8 @@ class Camera:
         dq_dpose = np.empty((n, 2, 3))
         dq_dpose[:, :, :2] = -dq_dlandmark
         dq_dpose[:, :, 2] = np.einsum("nij,nj->ni", dq_dxy, np.stack([py, -px], -1))
+        if get_depth_gradient:
+            return q, theta_i, dq_dpose, dq_dlandmark, dq_dprobot[:, :, 2]
         return q, theta_i, dq_dpose, dq_dlandmark
 
     # ----------------------------------------------------------------------------- image to world
@@ -243,21 +298,18 @@ class Camera:
         from mrcal's projection gradients; ``da/dq`` is its inverse. The arm angle inverts
         ``symmetric_arm_angle`` through ``dq/da``.
         """
-        q = np.atleast_2d(np.asarray(q, float))
-        theta_i = np.atleast_1d(np.asarray(theta_i, float))
-        n = len(q)
-        R = self.R_robot_cam
-        v_robot = mrcal.unproject(q, self.lensmodel, self.intrinsics) @ R.T
-        a = v_robot[:, :2] / v_robot[:, 2:3]  # (N, 2) ceiling point per metre of depth
-        a1 = np.ones((n, 3))
-        a1[:, :2] = a
-        p_cam = a1 @ R  # R^T [a, 1]
+        q = np.asarray(q, float).reshape(-1, 2)
+        theta_i = np.asarray(theta_i, float).reshape(-1)
+        v_cam = mrcal.unproject(q, self.lensmodel, self.intrinsics)  # (N, 3)
+        v_robot = v_cam @ self._R_robot_cam.T
+        z = v_robot[:, 2:3]
+        a = v_robot[:, :2] / z  # (N, 2) ceiling point per metre of depth
+        p_cam = v_cam / z  # R^T [a, 1], R being orthonormal
         _, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
-        dq_da = dq_dpcam @ R.T[:, :2]  # (N, 2, 2)
+        dq_da = dq_dpcam @ self._R_cam_robot_xy  # (N, 2, 2)
         det = dq_da[:, 0, 0] * dq_da[:, 1, 1] - dq_da[:, 0, 1] * dq_da[:, 1, 0]
-        da_dq = np.empty((n, 2, 2))  # the 2x2 inverse, written out
-        da_dq[:, 0, 0], da_dq[:, 1, 1] = dq_da[:, 1, 1] / det, dq_da[:, 0, 0] / det
-        da_dq[:, 0, 1], da_dq[:, 1, 0] = -dq_da[:, 0, 1] / det, -dq_da[:, 1, 0] / det
+        # the 2x2 inverse, written out: [[d, -b], [-c, a]] / det
+        da_dq = (dq_da[:, ::-1, ::-1].transpose(0, 2, 1) * _ADJUGATE_SIGNS) / det[:, None, None]
         phi = arm_angle_from_image(theta_i, dq_da)
         return CeilingRays(a=a, phi=phi, da_dq=da_dq)
 

@@ -39,6 +39,13 @@ slow robot sees each cross from almost the same place frame after frame, so the 
 correlated in time and do not average out as independent noise would. With the floor at 0.08 px
 the NEES on the simulated calibration bay averages 3.2 (0.02 px: 31; 0.05 px: 7.1).
 
+Cost: a tracking frame has a handful of detections, so the per-detection 3x3 algebra (gating,
+the stacked update, the inverses) is written out in Python floats, what does not depend on the
+pose is computed once per frame (``_frame``), and each hypothesis caches the map crosses around
+it for the nearest-cross search (``_nearest``, exact: it falls back to the k-d tree when a
+distance bound cannot prove the answer). tests/test_localizer_fast.py checks these against the
+plain numpy forms; docs/performance.md has the timings.
+
 The reported covariance adds what filtering cannot average away: the pose error that the map's
 own errors cause in a single frame (a cross is wrong by the same amount every time it is seen)
 and, given ``mount_cov``, the calibration's mount uncertainty.
@@ -53,12 +60,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from ceilnav.angles import quarter_diff, wrap_pi
+from ceilnav.angles import QUARTER as _QUARTER, wrap_pi
 from ceilnav.camera import Camera
-from ceilnav.factors import cross_residual
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
-from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise, predict, relative_motion
 
 
@@ -95,6 +100,7 @@ class Track:
     log_w: float = 0.0
     bad_frames: int = 0
     map_term: np.ndarray | None = None  # (3, 3) pose error from the map's errors (see _update)
+    near: dict = field(default_factory=dict, repr=False)  # level -> _NearCache (see _nearest)
 
 
 @dataclass
@@ -158,6 +164,11 @@ class Localizer:
         self.mount_cov = None if mount_cov is None else np.asarray(mount_cov, float)
         self.tracks: list[Track] = []
         self._last_odom = None
+        self._Q_no_odometry = np.diag([config.no_odometry_sigma_xy ** 2] * 2
+                                      + [config.no_odometry_sigma_theta ** 2])
+        self._mount_xy = np.array([camera.mount.x, camera.mount.y])
+        self._near_radius = 2.0 * self._reach  # candidate crosses cached around a track (_nearest)
+        self._xyt_list = self.xyt.tolist()  # the map as Python floats, for the per-detection maths
 
     def reset(self, pose=None, cov=None):
         """Forget everything; optionally start from a prior pose (3,) with covariance (3, 3)."""
@@ -177,9 +188,7 @@ class Localizer:
         n_matched = 0
         if k:
             rays = self.camera.unproject(uv, theta)
-            obs_levels = [planar_obs(self.camera, rays, sig, cfg.sigma_theta, d)
-                          for d in self.level_depth]
-            matched_best = self._update_all(obs_levels)
+            matched_best = self._update_all(self._frame(rays, sig))
             n_matched = matched_best
             best = self._best()
             if best is None or best.bad_frames > 0:
@@ -202,7 +211,7 @@ class Localizer:
             Q = cfg.odometry_noise.covariance(delta)
         else:
             delta = np.zeros(3)
-            Q = np.diag([cfg.no_odometry_sigma_xy ** 2] * 2 + [cfg.no_odometry_sigma_theta ** 2])
+            Q = self._Q_no_odometry
             if self._last_odom is None and odom is not None:
                 Q = np.zeros((3, 3)) if not self.tracks else Q
         if odom is not None:
@@ -210,12 +219,49 @@ class Localizer:
         for tr in self.tracks:
             tr.pose, tr.cov = predict(tr.pose, tr.cov, delta, Q)
 
-    def _update_all(self, obs_levels) -> int:
+    def _frame(self, rays, sig) -> "_Frame":
+        """This frame's detections on each ceiling level, with what does not depend on the pose.
+
+        The maths of ``ceilnav.observations.planar_obs``: at depth h the centre is at
+        ``p = mount_xy + h a`` with covariance ``cov_p = h^2 sigma_px^2 (da/dq)(da/dq)^T``; the
+        arm angle's variance is ``sigma_theta^2``. Computed once per frame for all hypotheses:
+        per level the points p (K, 2) (for the nearest-cross search) and per detection the
+        residual covariance R = blockdiag(cov_p, sigma_theta^2) and, without map covariances (R
+        then the same for every hypothesis), its inverse W, both as the six entries
+        (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix, and det R.
+        """
+        cfg = self.config
+        k = len(rays)
+        if np.ndim(sig):
+            s2 = (np.asarray(sig, float) ** 2).tolist()
+        else:
+            s2 = [float(sig) ** 2] * k
+        var_phi = cfg.sigma_theta ** 2
+        C = [(s * (d00 * d00 + d01 * d01), s * (d00 * d10 + d01 * d11), s * (d10 * d10 + d11 * d11))
+             for ((d00, d01), (d10, d11)), s in zip(rays.da_dq.tolist(), s2)]  # per m^2 of depth
+        levels = []
+        for h in self.level_depth.tolist():
+            p = self._mount_xy + h * rays.a
+            h2 = h * h
+            dets = []
+            p_max2 = 0.0
+            for (p0, p1), (c00, c01, c11) in zip(p.tolist(), C):
+                p_max2 = max(p_max2, p0 * p0 + p1 * p1)
+                r00, r01, r11 = h2 * c00, h2 * c01, h2 * c11
+                det2 = r00 * r11 - r01 * r01
+                R = (r00, r01, 0.0, r11, 0.0, var_phi)
+                W = None if self._has_map_cov else \
+                    (r11 / det2, -r01 / det2, 0.0, r00 / det2, 0.0, 1.0 / var_phi)
+                dets.append((p0, p1, R, W, det2 * var_phi))
+            levels.append(_Level(p, math.sqrt(p_max2), dets))
+        return _Frame(rays.phi.tolist(), levels)
+
+    def _update_all(self, frame) -> int:
         """Update every track; returns the number of detections the best track matched."""
         best_matched, best_lw = 0, -np.inf
         rivals = len(self.tracks) > 1
         for tr in self.tracks:
-            n_match, _, matched = self._update(tr, obs_levels)
+            n_match, _, matched = self._update(tr, frame)
             if rivals:  # negative information: crosses this hypothesis expects but nobody saw
                 n_missing = len(np.setdiff1d(self._expected(tr.pose), matched))
                 tr.log_w += n_missing * np.log(1.0 - self.config.p_detect)
@@ -231,90 +277,166 @@ class Localizer:
         q, _ = self.camera.project(pose[None], self.xyt[near], self.depth[near])
         return near[self.camera.in_image(q, self.config.expected_margin_px)]
 
-    def _associate(self, tr: Track, obs_levels):
+    def _nearest(self, tr: Track, lv: int, level, rot_t, xy) -> list:
+        """Index of the nearest map cross on level lv of each detection, at the track's pose.
+
+        The world points are ``R(theta) p + xy`` (rows ``p @ rot_t + xy``). The answer is the
+        level's k-d tree's, found among the crosses cached within ``radius`` of a centre near the
+        track: a point at distance e from the centre whose nearest cached cross is at distance d
+        has no nearer cross outside the cache when ``d + e <= radius``. With ``e <= E = max|p| +
+        |xy - centre|`` and ``d^2 = s + e^2`` (s: the cache's score, ``|w - m|^2 - |w|^2``), that
+        holds for every point when ``max s <= (radius - E)^2 - E^2``; failing that, each point is
+        checked, and points that cannot be proven so go to the tree. The cache is rebuilt where
+        the track is when it has moved ``radius / 4`` away or a point needed the tree.
+        """
+        radius = self._near_radius
+        cache = tr.near.get(lv)
+        if cache is not None:
+            ox, oy = xy[0] - cache.centre[0], xy[1] - cache.centre[1]
+            off2 = ox * ox + oy * oy
+            if off2 > (0.25 * radius) ** 2:
+                cache = None
+        if cache is None:
+            cache = tr.near[lv] = _NearCache(self, lv, xy, radius)
+            ox = oy = off2 = 0.0
+        w = level.p @ rot_t + (ox, oy)  # (K, 2) world points relative to the cache centre
+        if len(cache.idx):
+            score = w @ cache.m2_t + cache.mm  # |w - m|^2 - |w|^2, (K, C)
+            jj = score.argmin(1)
+            s_min = score.min(1)
+            s_max = float(s_min.max())
+            e_max = level.p_max + math.sqrt(off2)
+            bound = radius - 1e-9  # the rounding of the distances
+            if e_max < bound and s_max <= (bound - e_max) ** 2 - e_max * e_max:
+                return cache.idx[jj].tolist()
+            ww = np.einsum("ij,ij->i", w, w)
+            d2 = s_min + ww
+            if all(math.sqrt(max(a, 0.0)) + math.sqrt(b) <= bound
+                   for a, b in zip(d2.tolist(), ww.tolist())):
+                return cache.idx[jj].tolist()
+            del tr.near[lv]
+        _, j = self.level_trees[lv].query(w + cache.centre_xy)
+        return self.level_members[lv][j].tolist()
+
+    def _associate(self, tr: Track, frame):
         """Nearest-cross association at the predicted pose, gated by the innovation.
 
-        Returns, per detection (K,): the map cross or -1; and for every detection the residual
-        r (K, 3), pose Jacobian J (K, 3, 3), measurement covariance R (K, 3, 3) and the ceiling
-        point p (K, 2) at the depth of its cross.
-        """
-        best = None
-        for lv, obs in enumerate(obs_levels):
-            c, s = math.cos(tr.pose[2]), math.sin(tr.pose[2])
-            w = obs.p @ np.array([[c, s], [-s, c]]) + tr.pose[:2]  # robot to world
-            _, j = self.level_trees[lv].query(w)
-            j = self.level_members[lv][j]
-            r, J, J_m = cross_residual(tr.pose, self.xyt[j], obs.p, obs.phi,
-                                       marker_jacobian=self._has_map_cov)
-            R = np.zeros((len(j), 3, 3))
-            R[:, :2, :2] = obs.cov_p
-            R[:, 2, 2] = obs.sigma_phi ** 2
-            if self._has_map_cov:
-                R += J_m @ self.map_cov[j] @ np.swapaxes(J_m, 1, 2)
-            S = J @ tr.cov @ np.swapaxes(J, 1, 2) + R
-            m2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[..., None])[..., 0])
-            cand = (m2, j, r, J, R, obs.p)
-            if best is None:
-                best = cand
-            else:  # several ceiling heights: keep, per detection, the best-fitting level
-                better = m2 < best[0]
-                best = tuple(np.where(better.reshape((-1,) + (1,) * (x.ndim - 1)), x, y)
-                             for x, y in zip(cand, best))
-        m2, j, r, J, R, p = best
-        assign = np.where(m2 < self.gate, j, -1)
-        matched = assign[assign >= 0]
-        if len(np.unique(matched)) < len(matched):  # one detection per cross: the best fitting
-            order = np.argsort(m2)
-            ranked = assign[order]
-            _, first = np.unique(ranked, return_index=True)
-            dup = np.ones(len(order), bool)
-            dup[first] = False
-            assign[order[dup & (ranked >= 0)]] = -1
-        return assign, r, J, R, p
+        Returns assign, per detection (K,) the map cross or -1, and per detection the linearisation
+        at the predicted pose (see ``_linearise``) with its R, W, det R, the ceiling point p at the
+        depth of its cross and its arm angle.
 
-    def _update(self, tr: Track, obs_levels):
-        """Iterated EKF update of one track; returns (matched, detections)."""
+        The innovation covariance ``S = J P J^T + R`` and ``m2 = r^T S^-1 r`` are written out for
+        the 3x3 blocks (Python floats: with a handful of detections, cheaper than numpy calls).
+        """
+        pose = tr.pose
+        x, y, th = pose.tolist()
+        c, s = math.cos(th), math.sin(th)
+        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = tr.cov.tolist()
+        rot_t = np.array([[c, s], [-s, c]])  # rows p -> R(theta) p
+        k = len(frame.phi)
+        xyt = self._xyt_list
+        best = [None] * k
+        for lv, level in enumerate(frame.levels):
+            j = self._nearest(tr, lv, level, rot_t, (x, y))
+            map_cov = self.map_cov[j].tolist() if self._has_map_cov else None
+            for n in range(k):
+                p0, p1, R, W, det_R = level.dets[n]
+                phi = frame.phi[n]
+                m = xyt[j[n]]
+                # the planar cross factor at the pose (as _linearise)
+                dx, dy = m[0] - x, m[1] - y
+                hx, hy = c * dx + s * dy, -s * dx + c * dy
+                e0, e1 = hx - p0, hy - p1
+                e2 = (m[2] - th - phi + _QUARTER / 2) % _QUARTER - _QUARTER / 2
+                if map_cov is not None:  # R + J_m M J_m^T, J_m = blockdiag(R(theta)^T, 1)
+                    R = _add_rotated(R, map_cov[n], c, s)
+                    W, det_R = _inv_sym3(R)
+                r00, r01, r02, r11, r12, r22 = R
+                # J P with J = [[-c, -s, hy], [s, -c, -hx], [0, 0, -1]]
+                a0, a1, a2 = -c * p00 - s * p10 + hy * p20, -c * p01 - s * p11 + hy * p21, \
+                    -c * p02 - s * p12 + hy * p22
+                b0, b1, b2 = s * p00 - c * p10 - hx * p20, s * p01 - c * p11 - hx * p21, \
+                    s * p02 - c * p12 - hx * p22
+                # S = J P J^T + R (six entries), then r^T S^-1 r by the adjugate
+                q00, q01, q02 = -c * a0 - s * a1 + hy * a2 + r00, s * a0 - c * a1 - hx * a2 + r01, \
+                    r02 - a2
+                q11, q12, q22 = s * b0 - c * b1 - hx * b2 + r11, r12 - b2, p22 + r22
+                k00, k01, k02 = q11 * q22 - q12 * q12, q12 * q02 - q01 * q22, q01 * q12 - q11 * q02
+                m2 = (k00 * e0 * e0 + (q00 * q22 - q02 * q02) * e1 * e1
+                      + (q00 * q11 - q01 * q01) * e2 * e2
+                      + 2.0 * (k01 * e0 * e1 + k02 * e0 * e2 + (q02 * q01 - q00 * q12) * e1 * e2)) \
+                    / (q00 * k00 + q01 * k01 + q02 * k02)
+                lin = (e0, e1, e2, hx, hy)
+                if best[n] is None or m2 < best[n][0]:
+                    best[n] = (m2, j[n], lin, R, W, det_R, p0, p1, phi)
+        assign = [b[1] if b[0] < self.gate else -1 for b in best]
+        matched = [a for a in assign if a >= 0]
+        if len(set(matched)) < len(matched):  # one detection per cross: the best fitting
+            taken = set()
+            for n in sorted(range(k), key=lambda i: best[i][0]):
+                if assign[n] in taken:
+                    assign[n] = -1
+                elif assign[n] >= 0:
+                    taken.add(assign[n])
+        return assign, best
+
+    def _update(self, tr: Track, frame):
+        """Iterated EKF update of one track; returns (matched, detections, matched crosses).
+
+        All matched detections form one stacked measurement (3K rows), accumulated block by
+        block: ``H = P0^-1 + sum J^T W J``, ``step = H^-1 (sum J^T W r)``, ``P = H^-1``, the 3x3
+        algebra written out (``_adjugate3``).
+        """
         cfg = self.config
-        assign, r, J, R, p = self._associate(tr, obs_levels)
-        rows = np.flatnonzero(assign >= 0)
+        assign, best = self._associate(tr, frame)
         k = len(assign)
+        rows = [n for n in range(k) if assign[n] >= 0]
         n_unmatched = k - len(rows)
         tr.log_w -= self._unmatched_penalty * n_unmatched
         tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 else 0
-        if len(rows) == 0:
-            return 0, k, rows
-        j, r, J, R, p = assign[rows], r[rows], J[rows], R[rows], p[rows]
-        phi = obs_levels[0].phi[rows]
-        W, logdet_R = _inverse_and_logdet(R, self._has_map_cov)
-        P0 = tr.cov
-        P0_inv = np.linalg.inv(P0)
-        JtW = np.einsum("nji,njk->nik", J, W)
-        H = P0_inv + np.einsum("nij,njk->ik", JtW, J)
-        g = np.einsum("nij,nj->i", JtW, r)
-        step = np.linalg.solve(H, g)
+        if not rows:
+            return 0, k, np.zeros(0, int)
+        used = [best[n] for n in rows]
+        j = [b[1] for b in used]
+        P0 = tr.cov.tolist()
+        P0_inv, det_P0 = _adjugate3(P0)
+        P0_inv = [[v / det_P0 for v in row] for row in P0_inv]
+        x0, y0, th0 = prior = tr.pose.tolist()
+        c, s = math.cos(th0), math.sin(th0)
+        H, g, rWr = _normal_equations(P0_inv, c, s, [(b[2], b[4]) for b in used])
+        H_inv = _inv3_list(H)
+        step = _matvec(H_inv, g)
         if len(self.tracks) > 1:  # weights only matter between rivals
             # innovation log-likelihood N(r; 0, J P0 J^T + R), by the matrix inversion and
             # determinant lemmas, all in 3x3 blocks
-            maha = np.einsum("ni,nij,nj->", r, W, r) - g @ step
-            logdet = logdet_R + math.log(np.linalg.det(H)) + math.log(np.linalg.det(P0))
+            maha = rWr - (g[0] * step[0] + g[1] * step[1] + g[2] * step[2])
+            logdet = sum(math.log(b[5]) for b in used) + math.log(_adjugate3(H)[1]) \
+                + math.log(det_P0)
             tr.log_w += -0.5 * (maha + logdet)
-        prior = tr.pose
-        x = prior - step
+        x = [prior[0] - step[0], prior[1] - step[1], prior[2] - step[2]]
+        lins = None
         for _ in range(cfg.iterations - 1):
-            if abs(step[2]) < 1e-3 and np.hypot(step[0], step[1]) < 1e-3:
+            if abs(step[2]) < 1e-3 and math.hypot(step[0], step[1]) < 1e-3:
                 break  # the linearisation error of a step this small is below a micrometre
-            r, J, _ = cross_residual(x, self.xyt[j], p, phi, marker_jacobian=False)
-            JtW = np.einsum("nji,njk->nik", J, W)
-            H = P0_inv + np.einsum("nij,njk->ik", JtW, J)
-            dx0 = x - prior
-            dx0[2] = wrap_pi(dx0[2])
-            step = np.linalg.solve(H, P0_inv @ dx0 + np.einsum("nij,nj->i", JtW, r))
-            x = x - step
-        x[2] = wrap_pi(x[2])
-        tr.pose, tr.cov = x, np.linalg.inv(H)
+            c, s = math.cos(x[2]), math.sin(x[2])
+            lins = [(_linearise(x[0], x[1], x[2], c, s, self._xyt_list[b[1]], b[6], b[7], b[8]),
+                     b[4]) for b in used]
+            H, g, _ = _normal_equations(P0_inv, c, s, lins)
+            dx0 = [x[0] - x0, x[1] - y0, _wrap(x[2] - th0)]
+            H_inv = _inv3_list(H)
+            prior_pull = _matvec(P0_inv, dx0)
+            step = _matvec(H_inv, [g[0] + prior_pull[0], g[1] + prior_pull[1],
+                                   g[2] + prior_pull[2]])
+            x = [x[0] - step[0], x[1] - step[1], x[2] - step[2]]
+        x[2] = _wrap(x[2])
+        tr.pose, tr.cov = np.array(x), np.array(H_inv)
         if self._has_map_cov:
-            tr.map_term = self._map_term(x, j, J, W)
-        return len(rows), k, j
+            if lins is None:
+                lins = [(b[2], b[4]) for b in used]
+            J = np.array([_jacobian(c, s, lin) for lin, _ in lins])  # (K, 3, 3)
+            W = np.array([_sym3(w) for _, w in lins])
+            tr.map_term = self._map_term(tr.pose, np.array(j), J, W)
+        return len(rows), k, np.array(j)
 
     def _map_term(self, pose, j, J, W) -> np.ndarray:
         """The pose error (3, 3) that this frame's map errors alone would cause.
@@ -362,6 +484,9 @@ class Localizer:
         cfg = self.config
         if not self.tracks:
             return
+        if len(self.tracks) == 1 and cfg.max_hypotheses >= 1:  # nothing to prune or merge
+            self.tracks[0].log_w -= self.tracks[0].log_w
+            return
         self.tracks.sort(key=lambda tr: -tr.log_w)
         top = self.tracks[0].log_w
         kept = []
@@ -380,14 +505,18 @@ class Localizer:
         cfg = self.config
         if not self.tracks:
             return LocalizerOutput(t, "lost", None, None, k, n_matched, 0, event)
-        lw = np.array([tr.log_w for tr in self.tracks])
-        probs = np.exp(lw - lw.max())
-        probs /= probs.sum()
+        lw = [tr.log_w for tr in self.tracks]
+        if len(lw) == 1 and math.isfinite(lw[0]):
+            probs = (1.0,)
+        else:
+            probs = np.exp(np.array(lw) - max(lw))
+            probs /= probs.sum()
         best = self.tracks[0]
         status = "ok"
         if len(lw) > 1 and lw[1] >= lw[0] - cfg.ambiguity_log_ratio:
             status = "ambiguous"
-        if np.sqrt(max(best.cov[0, 0], best.cov[1, 1])) > cfg.lost_sigma_xy or best.bad_frames:
+        var_x, var_y = float(best.cov[0, 0]), float(best.cov[1, 1])
+        if math.sqrt(max(var_x, var_y)) > cfg.lost_sigma_xy or best.bad_frames:
             status = "lost"
         hyps = [(tr.pose.copy(), float(pr)) for tr, pr in zip(self.tracks, probs)]
         cov = best.cov if best.map_term is None else best.cov + best.map_term
@@ -397,17 +526,174 @@ class Localizer:
                                len(self.tracks), event, hyps, best.cov.copy())
 
 
-def _inverse_and_logdet(R, general: bool):
-    """Inverses (N, 3, 3) of measurement covariances and the sum of their log-determinants.
+def _wrap(a: float) -> float:
+    """wrap_pi of one float."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
-    Without map covariances R is block diagonal, [[cov_p, 0], [0, sigma_phi^2]]: closed form.
+
+class _Level:
+    """A frame's detections at one ceiling depth (see Localizer._frame)."""
+
+    __slots__ = ("p", "p_max", "dets")
+
+    def __init__(self, p, p_max, dets):
+        self.p = p  # (K, 2) robot-frame points
+        self.p_max = p_max  # their largest distance from the robot
+        self.dets = dets  # per detection (p_x, p_y, R (6,), W (6,) or None, det R)
+
+
+class _Frame:
+    """A frame's detections: arm angles phi (K floats) and one _Level per ceiling depth."""
+
+    __slots__ = ("phi", "levels")
+
+    def __init__(self, phi, levels):
+        self.phi, self.levels = phi, levels
+
+
+class _NearCache:
+    """The crosses of one level within ``radius`` of ``centre``, for nearest-cross queries.
+
+    m2_t (2, C) = -2 (m - centre)^T and mm (C,) = |m - centre|^2, so that
+    ``w @ m2_t + mm = |w - m|^2 - |w|^2`` for points w relative to the centre.
     """
-    if general:
-        return np.linalg.inv(R), float(np.linalg.slogdet(R)[1].sum())
-    a, b, d = R[:, 0, 0], R[:, 0, 1], R[:, 1, 1]
-    det2 = a * d - b * b
-    W = np.zeros_like(R)
-    W[:, 0, 0], W[:, 1, 1] = d / det2, a / det2
-    W[:, 0, 1] = W[:, 1, 0] = -b / det2
-    W[:, 2, 2] = 1.0 / R[:, 2, 2]
-    return W, float(np.log(det2 * R[:, 2, 2]).sum())
+
+    __slots__ = ("centre", "centre_xy", "idx", "m2_t", "mm")
+
+    def __init__(self, loc: "Localizer", lv: int, centre, radius: float):
+        self.centre = (float(centre[0]), float(centre[1]))
+        self.centre_xy = np.array(self.centre)
+        near = loc.level_trees[lv].query_ball_point(self.centre, radius)
+        self.idx = loc.level_members[lv][np.asarray(near, int)]
+        m = loc.xyt[self.idx, :2] - self.centre_xy  # (C, 2)
+        self.m2_t = np.ascontiguousarray(-2.0 * m.T)
+        self.mm = np.einsum("ij,ij->i", m, m)
+
+
+# ---------------------------------------------------------------------------------------------
+# The per-detection 3x3 algebra in Python floats. Symmetric matrices travel as their six entries
+# (00, 01, 02, 11, 12, 22); general ones as nested lists.
+
+def _linearise(x, y, th, c, s, m, p0, p1, phi):
+    """The planar cross factor (ceilnav.factors.cross_residual) of one detection at one pose.
+
+    Pose (x, y, th) with c, s = cos th, sin th; cross m = (x_m, y_m, theta_m); observation
+    (p0, p1, phi). Returns the residual ``r = [R^T (m_xy - x_xy) - p, quarter_diff(theta_m - th,
+    phi)]`` as (e0, e1, e2) and ``p_hat = R^T (m_xy - x_xy)`` as (hx, hy), which is all the pose
+    Jacobian ``J = [[-c, -s, hy], [s, -c, -hx], [0, 0, -1]]`` needs.
+    """
+    dx, dy = m[0] - x, m[1] - y
+    hx, hy = c * dx + s * dy, -s * dx + c * dy
+    e2 = (m[2] - th - phi + _QUARTER / 2) % _QUARTER - _QUARTER / 2
+    return hx - p0, hy - p1, e2, hx, hy
+
+
+def _jacobian(c, s, lin):
+    """The pose Jacobian (3, 3) nested lists of a linearisation from ``_linearise``."""
+    hx, hy = lin[3], lin[4]
+    return [[-c, -s, hy], [s, -c, -hx], [0.0, 0.0, -1.0]]
+
+
+def _normal_equations(P0_inv, c, s, items):
+    """``H = P0_inv + sum J^T W J`` (nested), ``g = sum J^T W r`` (3,) and ``sum r^T W r``.
+
+    items: (linearisation, W (6,)) per detection; J's columns are (-c, s, 0), (-s, -c, 0) and
+    (hy, -hx, -1).
+    """
+    (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = P0_inv
+    g0 = g1 = g2 = rWr = 0.0
+    for (e0, e1, e2, hx, hy), (w00, w01, w02, w11, w12, w22) in items:
+        if w02 == 0.0 and w12 == 0.0:  # W = blockdiag(W_xy, w22): the same sums without zeros
+            u00, u10 = -c * w00 + s * w01, -c * w01 + s * w11
+            u01, u11 = -s * w00 - c * w01, -s * w01 - c * w11
+            u02, u12 = hy * w00 - hx * w01, hy * w01 - hx * w11
+            a01 = -c * u01 + s * u11
+            a02 = -c * u02 + s * u12
+            a12 = -s * u02 - c * u12
+            h00 += -c * u00 + s * u10
+            h11 += -s * u01 - c * u11
+            h22 += hy * u02 - hx * u12 + w22
+            h01 += a01
+            h10 += a01
+            h02 += a02
+            h20 += a02
+            h12 += a12
+            h21 += a12
+            v0, v1, v2 = w00 * e0 + w01 * e1, w01 * e0 + w11 * e1, w22 * e2
+            g0 += -c * v0 + s * v1
+            g1 += -s * v0 - c * v1
+            g2 += hy * v0 - hx * v1 - v2
+            rWr += e0 * v0 + e1 * v1 + e2 * v2
+            continue
+        # W times J's columns
+        u00, u10, u20 = -c * w00 + s * w01, -c * w01 + s * w11, -c * w02 + s * w12
+        u01, u11, u21 = -s * w00 - c * w01, -s * w01 - c * w11, -s * w02 - c * w12
+        u02, u12, u22 = hy * w00 - hx * w01 - w02, hy * w01 - hx * w11 - w12, \
+            hy * w02 - hx * w12 - w22
+        a01 = -c * u01 + s * u11
+        a02 = -c * u02 + s * u12
+        a12 = -s * u02 - c * u12
+        h00 += -c * u00 + s * u10
+        h11 += -s * u01 - c * u11
+        h22 += hy * u02 - hx * u12 - u22
+        h01 += a01
+        h10 += a01
+        h02 += a02
+        h20 += a02
+        h12 += a12
+        h21 += a12
+        v0 = w00 * e0 + w01 * e1 + w02 * e2  # W r
+        v1 = w01 * e0 + w11 * e1 + w12 * e2
+        v2 = w02 * e0 + w12 * e1 + w22 * e2
+        g0 += -c * v0 + s * v1
+        g1 += -s * v0 - c * v1
+        g2 += hy * v0 - hx * v1 - v2
+        rWr += e0 * v0 + e1 * v1 + e2 * v2
+    return [[h00, h01, h02], [h10, h11, h12], [h20, h21, h22]], [g0, g1, g2], rWr
+
+
+def _add_rotated(R, M, c, s):
+    """R (6,) plus ``J_m M J_m^T`` for M (3, 3) nested and J_m = blockdiag(R(theta)^T, 1)."""
+    t00, t01, t02 = c * M[0][0] + s * M[1][0], c * M[0][1] + s * M[1][1], c * M[0][2] + s * M[1][2]
+    t10, t11, t12 = -s * M[0][0] + c * M[1][0], -s * M[0][1] + c * M[1][1], \
+        -s * M[0][2] + c * M[1][2]
+    return (R[0] + c * t00 + s * t01, R[1] - s * t00 + c * t01, R[2] + t02,
+            R[3] - s * t10 + c * t11, R[4] + t12, R[5] + M[2][2])
+
+
+def _sym3(a):
+    """Nested (3, 3) of six symmetric entries."""
+    return [[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]]
+
+
+def _inv_sym3(a):
+    """Inverse (6,) and determinant of a symmetric 3x3 matrix given as six entries."""
+    a00, a01, a02, a11, a12, a22 = a
+    c00, c01, c02 = a11 * a22 - a12 * a12, a12 * a02 - a01 * a22, a01 * a12 - a11 * a02
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    return (c00 / det, c01 / det, c02 / det, (a00 * a22 - a02 * a02) / det,
+            (a02 * a01 - a00 * a12) / det, (a00 * a11 - a01 * a01) / det), det
+
+
+def _adjugate3(a):
+    """The adjugate (nested lists) and determinant of a 3x3 matrix given as nested lists."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+    adj = [[c00, a02 * a21 - a01 * a22, a01 * a12 - a02 * a11],
+           [c01, a00 * a22 - a02 * a20, a02 * a10 - a00 * a12],
+           [c02, a01 * a20 - a00 * a21, a00 * a11 - a01 * a10]]
+    return adj, a00 * c00 + a01 * c01 + a02 * c02
+
+
+def _inv3_list(a):
+    """Inverse (nested lists) of a 3x3 matrix (nested lists), by its adjugate."""
+    adj, det = _adjugate3(a)
+    if det == 0.0:
+        raise np.linalg.LinAlgError("singular 3x3 matrix")
+    return [[v / det for v in row] for row in adj]
+
+
+def _matvec(a, v):
+    return [a[0][0] * v[0] + a[0][1] * v[1] + a[0][2] * v[2],
+            a[1][0] * v[0] + a[1][1] * v[1] + a[1][2] * v[2],
+            a[2][0] * v[0] + a[2][1] * v[1] + a[2][2] * v[2]]

@@ -103,12 +103,23 @@ class OdometryNoise:
 def predict(pose, cov, delta, Q):
     """EKF prediction: pose (3,) and cov (3, 3) moved by delta (3,) with noise Q (3, 3).
 
-    x' = x (+) delta; F = d x'/d x, G = d x'/d delta; P' = F P F^T + G Q G^T.
+    x' = x (+) delta; F = d x'/d x, G = d x'/d delta; P' = F P F^T + G Q G^T, with
+    ``F = [[1, 0, a], [0, 1, b], [0, 0, 1]]`` (a, b: the derivatives of the new position by the
+    heading) and ``G = blockdiag(R(theta), 1)``, multiplied out (3x3 numpy products cost more than
+    the arithmetic).
     """
     x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
     dx, dy = float(delta[0]), float(delta[1])
     c, s = math.cos(th), math.sin(th)
     new = np.array([x + c * dx - s * dy, y + s * dx + c * dy, _wrap(th + float(delta[2]))])
-    F = np.array([[1.0, 0.0, -s * dx - c * dy], [0.0, 1.0, c * dx - s * dy], [0.0, 0.0, 1.0]])
-    G = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return new, F @ cov @ F.T + G @ Q @ G.T
+    a, b = -s * dx - c * dy, c * dx - s * dy
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = np.asarray(cov, float).tolist()
+    (q00, q01, q02), (q10, q11, q12), (q20, q21, q22) = np.asarray(Q, float).tolist()
+    f00, f01, f02 = p00 + a * p20, p01 + a * p21, p02 + a * p22  # F P
+    f10, f11, f12 = p10 + b * p20, p11 + b * p21, p12 + b * p22
+    g00, g01, g02 = c * q00 - s * q10, c * q01 - s * q11, c * q02 - s * q12  # G Q
+    g10, g11, g12 = s * q00 + c * q10, s * q01 + c * q11, s * q02 + c * q12
+    return new, np.array([
+        [f00 + a * f02 + (c * g00 - s * g01), f01 + b * f02 + (s * g00 + c * g01), f02 + g02],
+        [f10 + a * f12 + (c * g10 - s * g11), f11 + b * f12 + (s * g10 + c * g11), f12 + g12],
+        [p20 + a * p22 + (c * q20 - s * q21), p21 + b * p22 + (s * q20 + c * q21), p22 + q22]])
