@@ -68,6 +68,18 @@ def test_atomic_write_leaves_no_temp_and_refuses_overwrite(tmp_path):
     assert sorted(os.listdir(p.parent)) == ["out.txt"]
 
 
+def test_atomic_write_gives_the_mode_open_would(tmp_path):
+    import os
+    import stat
+
+    mask = os.umask(0o027)
+    try:
+        atomic_write_text(tmp_path / "a.txt", "x\n")
+    finally:
+        os.umask(mask)
+    assert stat.S_IMODE((tmp_path / "a.txt").stat().st_mode) == 0o640  # not mkstemp's 0600
+
+
 def test_atomic_write_failure_keeps_old_file_and_no_temp(tmp_path, monkeypatch):
     p = tmp_path / "out.txt"
     p.write_text("old")

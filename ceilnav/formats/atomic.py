@@ -57,6 +57,7 @@ def atomic_write_bytes(path, data: bytes, force: bool = False) -> None:
     except OSError as e:
         raise CeilnavError(f"{path}: cannot write: {e.strerror or e}") from e
     try:
+        os.chmod(tmp, _file_mode())  # mkstemp makes 0600; a written file gets the usual umask
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
@@ -76,6 +77,13 @@ def atomic_write_bytes(path, data: bytes, force: bool = False) -> None:
 def atomic_write_text(path, text: str, force: bool = False) -> None:
     """Write ``text`` (UTF-8, newlines as given) to ``path`` atomically; see atomic_write_bytes."""
     atomic_write_bytes(path, text.encode("utf-8"), force=force)
+
+
+def _file_mode() -> int:
+    """0666 less the process umask: the mode ``open()`` would give a new file."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return 0o666 & ~mask
 
 
 def _fsync_folder(folder: Path) -> None:
