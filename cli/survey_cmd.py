@@ -7,9 +7,14 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
+from ceilnav.errors import CeilnavError
+from ceilnav.formats.atomic import atomic_write_text
 from cli.common import force_option, user_errors
 from cli.config import settings_file
 from cli.survey_solve_cmd import CONFIG, solve
+
+
+DEMO_MARKER = ".ceilnav-demo"
 
 
 @click.group(help="Survey a building's identical ceiling crosses (x, y, theta) by bundle "
@@ -31,12 +36,18 @@ def main():
 def demo(out, seed, force):
     from cli.demo import run_demo
 
+    marker = out / DEMO_MARKER
     if out.exists() and any(out.iterdir()) and not force:
-        click.echo(f"{out} exists: the demo rewrites its own folder", err=True)
+        if not marker.exists():
+            raise CeilnavError(f"{out}: exists and is not a demo folder; pick another --out or "
+                               "pass --force to write the demo's files into it")
+        click.echo(f"{out}: rewriting the demo's own folder", err=True)
         force = True
     res = run_demo(out, seed=seed, force=force)
+    atomic_write_text(marker, "written by `survey demo`; it may rewrite this folder\n", force=True)
     click.echo(res.table())
-    click.echo(f"files: {out}/ (calib.yaml, map.yaml, poses.csv, survey-drive/, run-drive/)")
+    click.echo(f"files: {out}/ (calib.yaml, map.yaml, poses.csv, survey-drive/, run-drive/, "
+               "survey-report/report.html)")
 
 
 @main.command(help="Write a simulated drive folder (rendered images, odometry) and its truth, "

@@ -84,3 +84,29 @@ def test_the_sample_config_loads():
     sample = Path(__file__).parent.parent / "sample_configs" / "localizer.yaml"
     r = CliRunner().invoke(localize_main, ["--print-config", "--config", str(sample)])
     assert r.exit_code == 0 and "odometry_alpha" in r.output
+
+
+def test_demo_refuses_a_folder_that_is_not_its_own(tmp_path, monkeypatch):
+    from cli import demo as demo_module
+    from cli.survey_cmd import DEMO_MARKER
+    from cli.survey_cmd import main as survey_main
+
+    (tmp_path / "map.yaml").write_text("mine\n")
+    r = CliRunner().invoke(survey_main, ["demo", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "not a demo folder" in r.output and "Traceback" not in r.output
+    assert (tmp_path / "map.yaml").read_text() == "mine\n"
+    # its own folder (the marker a finished demo leaves) is rewritten without --force
+    (tmp_path / DEMO_MARKER).write_text("")
+    seen = {}
+
+    class Done:
+        def table(self):
+            return "table"
+
+    def fake_run_demo(out, seed, force):
+        seen["force"] = force
+        return Done()
+
+    monkeypatch.setattr(demo_module, "run_demo", fake_run_demo)
+    r = CliRunner().invoke(survey_main, ["demo", "--out", str(tmp_path)])
+    assert r.exit_code == 0 and seen["force"] is True, r.output
