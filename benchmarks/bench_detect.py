@@ -8,7 +8,15 @@ in some frames. The detector gets the camera and DetectorConfig.for_camera (pola
 
 Reported per size: centre RMS (px) and angle RMS (deg) of matched, fully visible crosses; recall;
 false positives per frame (detections near no cross); detections of cut/occluded crosses per
-frame; median time per frame (single thread). Baselines, timed on the same kind of frames:
+frame; median time per frame (single thread, CPU time of the calling thread, so that other
+processes on a shared machine weigh less; wall time is reported too), and the ratio to ArUco.
+
+Truth: "fully visible" is ``frame_truth``'s (every outline corner and edge midpoint inside the
+image and not hidden by a height step). The renderer also hides the part of a cross that
+overhangs the edge of the surface it sits on (a cross on a bulkhead whose arm sticks out past
+the bulkhead's edge), which frame_truth does not check; such crosses are counted as truth and
+as misses in ``recall``, and reported separately (``truth_overhanging_surface``, and
+``recall_on_one_surface`` without them). Baselines, timed on the same kind of frames:
 
 - ArUco: cv2.aruco.ArucoDetector on an image of the same size with as many 4x4 markers as the
   frame has crosses, each as large as a cross, blurred and noised the same way.
@@ -74,13 +82,23 @@ def aruco_frame(rng, size, n_markers, marker_px, blur, noise):
 
 
 def timed(fn, *args, repeat=3, **kw):
-    best = np.inf
+    """(result, best thread CPU time, best wall time) over ``repeat`` calls."""
+    best, best_wall = np.inf, np.inf
     out = None
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, tw = time.thread_time(), time.perf_counter()
         out = fn(*args, **kw)
-        best = min(best, time.perf_counter() - t)
-    return out, best
+        best = min(best, time.thread_time() - t)
+        best_wall = min(best_wall, time.perf_counter() - tw)
+    return out, best, best_wall
+
+
+def overhanging(fr) -> np.ndarray:
+    """(K,) True for the frame's crosses whose outline leaves the surface holding their centre."""
+    sc = fr.scene
+    corners = sc.cross_corners()[fr.ids]  # (K, 12, 2)
+    surf = sc.surface_of(corners.reshape(-1, 2)).reshape(len(fr.ids), -1)
+    return np.any(surf != sc.surface_of(sc.crosses[fr.ids, :2])[:, None], axis=1)
 
 
 def run_size(size, n_frames, seed):
@@ -90,9 +108,9 @@ def run_size(size, n_frames, seed):
     cfgs = {}
     aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50),
                                     cv2.aruco.DetectorParameters())
-    acc = {k: [] for k in ("err", "eth", "t_det", "t_base", "t_aruco", "err_b")}
+    acc = {k: [] for k in ("err", "eth", "t_det", "t_base", "t_aruco", "err_b", "w_det", "w_aruco")}
     cnt = dict(n_true=0, n_found=0, n_false=0, n_partial=0, b_found=0, b_false=0, aruco_found=0,
-               aruco_n=0)
+               aruco_n=0, n_overhang=0, n_overhang_found=0)
     for i in range(n_frames):
         ci = i % len(cams)
         cam = cams[ci]
@@ -108,14 +126,21 @@ def run_size(size, n_frames, seed):
             cfgs[key] = DetectorConfig.for_camera(cam, 0.20, 0.04, polarity=pol)
             detect_crosses(fr.image, cfgs[key], camera=cam)  # builds the camera's lookup table
         cfg = cfgs[key]
-        det, t = timed(detect_crosses, fr.image, cfg, camera=cam)
+        det, t, tw = timed(detect_crosses, fr.image, cfg, camera=cam)
         m = match(fr, det)
         acc["err"].append(m.err_px)
         acc["eth"].append(m.err_theta)
         acc["t_det"].append(t)
+        acc["w_det"].append(tw)
+        over = overhanging(fr) & fr.fully_visible
+        if over.any():
+            cnt["n_overhang"] += int(over.sum())
+            found = [len(det) and np.hypot(*(det.uv - fr.q_px[k]).T).min() <= 3.0
+                     for k in np.flatnonzero(over)]
+            cnt["n_overhang_found"] += int(sum(found))
         for k in ("n_true", "n_found", "n_false", "n_partial"):
             cnt[k] += getattr(m, k)
-        b, tb = timed(threshold_centroid, fr.image, cfg, pol)
+        b, tb, _ = timed(threshold_centroid, fr.image, cfg, pol)
         mb = match(fr, b)
         acc["err_b"].append(mb.err_px)
         acc["t_base"].append(tb)
@@ -124,8 +149,9 @@ def run_size(size, n_frames, seed):
         n_mark = max(1, len(fr.ids))
         marker_px = 0.2 * cam.focal_px / cam.h_m
         aimg = aruco_frame(rng, size, n_mark, marker_px * 0.9, blur, noise)
-        (corners, ids, _), ta = timed(aruco.detectMarkers, aimg)
+        (corners, ids, _), ta, taw = timed(aruco.detectMarkers, aimg)
         acc["t_aruco"].append(ta)
+        acc["w_aruco"].append(taw)
         cnt["aruco_n"] += n_mark
         cnt["aruco_found"] += 0 if ids is None else len(ids)
     err = np.concatenate(acc["err"])
@@ -138,10 +164,15 @@ def run_size(size, n_frames, seed):
             "centre_rms_px": float(np.sqrt((err ** 2).sum(1).mean())) if len(err) else None,
             "angle_rms_deg": float(np.rad2deg(np.sqrt((eth ** 2).mean()))) if len(eth) else None,
             "recall": cnt["n_found"] / max(1, cnt["n_true"]),
+            "truth_overhanging_surface": cnt["n_overhang"],
+            "recall_on_one_surface": (cnt["n_found"] - cnt["n_overhang_found"])
+            / max(1, cnt["n_true"] - cnt["n_overhang"]),
             "false_pos_per_frame": cnt["n_false"] / nf,
             "cut_or_occluded_detections_per_frame": cnt["n_partial"] / nf,
             "time_ms_median": 1e3 * float(np.median(acc["t_det"])),
             "time_ms_p95": 1e3 * float(np.percentile(acc["t_det"], 95)),
+            "wall_ms_median": 1e3 * float(np.median(acc["w_det"])),
+            "time_ratio_to_aruco": float(np.median(acc["t_det"]) / np.median(acc["t_aruco"])),
         },
         "threshold_centroid": {
             "centre_rms_px": float(np.sqrt((err_b ** 2).sum(1).mean())) if len(err_b) else None,
@@ -152,23 +183,25 @@ def run_size(size, n_frames, seed):
         "aruco": {
             "recall": cnt["aruco_found"] / max(1, cnt["aruco_n"]),
             "time_ms_median": 1e3 * float(np.median(acc["t_aruco"])),
+            "wall_ms_median": 1e3 * float(np.median(acc["w_aruco"])),
         },
     }
 
 
 def table(results) -> str:
     f = lambda x, p=3: "-" if x is None else f"{x:.{p}f}"  # noqa: E731
-    rows = ["| size | method | centre RMS (px) | angle RMS (deg) | recall | FP / frame | time / frame (ms) |",
-            "|---|---|---|---|---|---|---|"]
+    rows = ["| size | method | centre RMS (px) | angle RMS (deg) | recall | FP / frame | time / frame (ms) | vs ArUco |",
+            "|---|---|---|---|---|---|---|---|"]
     for r in results:
         d, b, a = r["detector"], r["threshold_centroid"], r["aruco"]
         rows.append(f"| {r['size']} | ceilnav detect_crosses | {f(d['centre_rms_px'], 4)} | "
                     f"{f(d['angle_rms_deg'], 4)} | {f(d['recall'], 4)} | {f(d['false_pos_per_frame'], 4)} | "
-                    f"{f(d['time_ms_median'], 2)} |")
+                    f"{f(d['time_ms_median'], 2)} | {f(d['time_ratio_to_aruco'], 2)} |")
         rows.append(f"| {r['size']} | threshold + centroid | {f(b['centre_rms_px'], 4)} | - | "
-                    f"{f(b['recall'], 4)} | {f(b['false_pos_per_frame'], 3)} | {f(b['time_ms_median'], 2)} |")
+                    f"{f(b['recall'], 4)} | {f(b['false_pos_per_frame'], 3)} | {f(b['time_ms_median'], 2)} | "
+                    f"{f(b['time_ms_median'] / a['time_ms_median'], 2)} |")
         rows.append(f"| {r['size']} | OpenCV ArucoDetector (ArUco board) | - | - | {f(a['recall'], 4)} | - | "
-                    f"{f(a['time_ms_median'], 2)} |")
+                    f"{f(a['time_ms_median'], 2)} | 1 |")
     return "\n".join(rows)
 
 
@@ -185,6 +218,13 @@ def main(argv=None):
         w, h = map(int, s.split("x"))
         results.append(run_size((w, h), args.frames, args.seed + k))
     print(table(results))
+    for r in results:
+        d = r["detector"]
+        print(f"{r['size']}: {r['crosses_fully_visible']} fully visible crosses, of which "
+              f"{d['truth_overhanging_surface']} overhang their surface's edge (drawn cut); recall "
+              f"without them {d['recall_on_one_surface']:.4f}; cut/occluded detections per frame "
+              f"{d['cut_or_occluded_detections_per_frame']:.3f}; p95 {d['time_ms_p95']:.2f} ms; "
+              f"wall median {d['wall_ms_median']:.2f} ms (ArUco {r['aruco']['wall_ms_median']:.2f})")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"command": f"bench_detect.py --frames {args.frames}", "results": results}, fh,

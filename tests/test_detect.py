@@ -3,10 +3,12 @@
 import numpy as np
 import pytest
 
+from ceilnav.angles import quarter_diff
+from ceilnav.camera import Camera, Mount
 from ceilnav.detect import DetectorConfig, Detections, detect_crosses
 from ceilnav.sim.frames import match, random_camera, random_frame
 from ceilnav.sim.scene import CeilingScene
-from ceilnav.sim.render import render_frame
+from ceilnav.sim.render import frame_truth, render_frame
 
 SIZE = (640, 480)
 HFOV = (45.0, 55.0)  # crosses of about 50 px
@@ -151,3 +153,89 @@ def test_sigma_px_is_calibrated():
     errs, sig = np.array(errs), np.array(sig)
     ratio = np.sqrt((errs ** 2).mean()) / np.sqrt((sig ** 2).mean())
     assert 0.3 < ratio < 3.0
+
+
+# ------------------------------------------------------------------ fixed failure cases (issue 3)
+PIN = Camera.pinhole(450.0, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
+
+
+def _one_cross(camera, polarity, seed, th=0.3, xy=(0.3, 0.1), lights=(), cables=(), **scene_kw):
+    """One rendered cross (with these lights and cables), detected: (det, truth q, truth theta)."""
+    scene = CeilingScene(np.array([[xy[0], xy[1], th]]), z=2.8, polarity=polarity,
+                         lights=np.array(lights, float).reshape(-1, 5),
+                         cables=np.array(cables, float).reshape(-1, 5), **scene_kw)
+    img = render_frame(camera, np.zeros(3), scene, np.random.default_rng(seed), blur_px=0.8,
+                       noise_sigma=2.0)
+    ids, q, theta, full = frame_truth(camera, np.zeros(3), scene)
+    assert ids.tolist() == [0] and full[0]  # a whole cross in view: it must be found
+    det = detect_crosses(img, DetectorConfig.for_camera(camera, 0.2, 0.04, polarity=polarity),
+                         camera=camera)
+    return det, q[0], theta[0]
+
+
+def _assert_found(det, q, theta, tol_px):
+    assert len(det) == 1, f"{len(det)} detections"
+    err = np.hypot(*(det.uv[0] - q))
+    assert err < tol_px, f"centre error {err:.4f} px"
+    assert abs(np.rad2deg(quarter_diff(det.theta[0], theta))) < 0.2
+
+
+@pytest.mark.parametrize("polarity", ["bright", "dark"])
+@pytest.mark.parametrize("edge_m", [0.05, 0.06])
+def test_cross_with_two_tips_on_a_light_panel(polarity, edge_m):
+    """A panel's corner over two arms: its edge crosses them 0.05 m from the centre (tips at 0.1).
+
+    A bright cross on a brighter panel loses those two tips (the panel is brighter than the
+    marker): the detector used to reject it (it wanted 3 tips).
+    """
+    th = 0.3
+    diag = np.array([np.cos(th + np.pi / 4), np.sin(th + np.pi / 4)])
+    centre = np.array([0.3, 0.1]) + diag * (edge_m + 0.3)
+    for seed in range(3):
+        det, q, theta = _one_cross(PIN, polarity, seed, th=th,
+                                   lights=[[*centre, 0.6, 0.6, th + np.pi / 4]])
+        _assert_found(det, q, theta, 0.05)
+
+
+@pytest.mark.parametrize("polarity", ["bright", "dark"])
+def test_cross_touching_a_panel_cut_by_the_image_border(polarity):
+    """A panel larger than the view (its outline is open) whose edge crosses one arm at 0.08 m."""
+    th = 0.3
+    d = np.array([np.cos(th), np.sin(th)])
+    centre = np.array([0.3, 0.1]) + d * (0.08 + 1.0)
+    for seed in range(4):
+        det, q, theta = _one_cross(PIN, polarity, seed, th=th,
+                                   lights=[[*centre, 4.0, 2.0, th + np.pi / 2]])
+        _assert_found(det, q, theta, 0.05)
+
+
+def test_dark_cross_crossed_by_cables():
+    """Dark cables (1.2 cm) across two arms of a dark cross, on a tile grid."""
+    th = 0.3
+    d, n = np.array([np.cos(th), np.sin(th)]), np.array([-np.sin(th), np.cos(th)])
+    c = np.array([0.3, 0.1])
+    cables = [[*(c + 0.06 * d - n), *(c + 0.06 * d + n), 0.012],
+              [*(c + 0.07 * n - d), *(c + 0.07 * n + d), 0.012]]
+    for seed in range(3):
+        det, q, theta = _one_cross(PIN, "dark", seed, th=th, cables=cables, tile_size=0.6,
+                                   tile_origin=(0.13, 0.07))
+        _assert_found(det, q, theta, 0.2)  # the cables cover edge profiles: fewer, noisier
+
+
+@pytest.mark.parametrize("length_px", [22.0, 26.0])
+@pytest.mark.parametrize("polarity", ["dark", "bright"])
+def test_small_cross_near_the_size_limit(length_px, polarity):
+    """Crosses of 22 and 26 px tip to tip (arms 4.4 and 5.2 px wide), sizes from the calibration."""
+    f = length_px * 2.5 / 0.2
+    cam = Camera.pinhole(f, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
+    for seed in range(3):
+        det, q, theta = _one_cross(cam, polarity, seed)
+        _assert_found(det, q, theta, 0.06)
+
+
+def test_bright_crosses_touching_lights_and_cables():
+    """Random frames with 3 lights and 3 cables forced onto crosses, bright polarity."""
+    rng, cams = _cams(21)
+    r = _run(rng, cams, 10, polarity="bright", n_touching=3)
+    assert r["n"] >= 40
+    assert r["recall"] >= 0.9 and r["fp"] == 0 and r["rms"] < 0.05

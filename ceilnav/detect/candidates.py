@@ -3,16 +3,20 @@
 On an image where the markers are bright (a dark-polarity image is inverted first), reduced by
 ``config.scale``:
 
-1. adaptive threshold: marker where ``I > local_mean + threshold_offset``, the mean over a window
-   about one arm length wide (a lighting gradient or vignetting moves the mean, not the decision);
-2. opening with a square of 0.6 x the smallest arm width: tile-grid lines and cables thinner
-   than that vanish, so a cross touching them is cut free;
-3. connected components; a component of cross size and shape is a candidate. Any other large one
-   (a cross touching a bright light panel in bright polarity, or a cable or tile line wider than
-   the first opening) is cleaned in its bounding box: an opening with 0.85 x the smallest arm
-   width cuts the wider lines; holes are filled (a panel thresholds as a ring: its inside is its
-   own local mean) and an opening with a kernel wider than the widest arm keeps only the panels,
-   which are removed (dilated by one pixel); what is left is split again.
+1. white top-hat ``I - open(I, K)`` with a square K of 1.5 x the widest arm + 1: no cross fits
+   in it (a cross at 45 degrees holds a square of sqrt(2) W at its centre), so crosses, lines and
+   small blobs keep their contrast while light panels, walls and anything wider vanish, with the
+   lighting gradient and vignetting under them; a cross touching a panel comes out cut free
+   of it (a bright cross on a brighter panel loses the part on the panel);
+2. threshold ``top-hat > threshold_offset``, opening with a square of 0.6 x the smallest arm
+   width: tile-grid lines and cables thinner than that vanish;
+3. blobs (outer outlines, findContours): one of cross size, square bounding box (a cross is
+   symmetric under a quarter turn) and cross shape is a candidate. Any other one with something as
+   thick as a cross centre in it (a cross crossed by a cable or tile lines wider than the opening,
+   or joined to a fixture) is split at full resolution: openings with 0.6 x its own widest
+   width and with 0.85 x the smallest arm width, and the blob at half its top-hat contrast
+   (the blurred bridge to a dimmer fixture breaks); the parts of cross shape are candidates
+   (duplicates are suppressed after refinement).
 
 For each candidate: the deepest point of the blob (distance transform), and the arm angle as a
 circular mean of 4 phi over its pixels
@@ -68,16 +72,19 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
     Lmin, Lmax = config.arm_length_px[0] / s, config.arm_length_px[1] / s
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
     rlo, rhi = config.width_ratio
-    block = int(np.clip(round(Lmax), 15, 255)) | 1
-    mask = cv2.adaptiveThreshold(img, 255, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, block,
-                                 -float(config.threshold_offset))
+    full_h, full_w = bright.shape
+    kt_f = int(np.ceil(1.5 * config.width_px[1] + 1)) | 1
+    k2_f = max(3, int(round(0.85 * config.width_px[0])))
+    # white top-hat with a square no cross fits in (a 45-degree cross holds a sqrt(2) W square):
+    # crosses, lines and small blobs stay, panels and walls wider than it vanish
+    kt = int(np.ceil(1.5 * Wmax + 1)) | 1
+    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, _rect(kt))
+    _, mask = cv2.threshold(top, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
     k = max(2, int(round(0.6 * Wmin)))
     mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _rect(k))
     a_lo = 0.5 * max(_cross_area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))
     a_hi = 1.6 * min(_cross_area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))
     side_lo, side_hi = 0.55 * Lmin, 1.5 * Lmax
-    k2 = max(k + 1, int(round(0.85 * Wmin)))  # second opening, for blobs that are not crosses
-    kb = int(np.ceil(1.4 * Wmax)) | 1  # wider than any arm: what survives it is a panel
 
     def plausible(e):
         W, L = e[3], e[4]
@@ -85,34 +92,36 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
                 and 0.6 * rlo <= W / L <= 1.5 * rhi)
 
     out = []
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-    big = np.flatnonzero((stats[:, 4] >= a_lo) & (np.maximum(stats[:, 2], stats[:, 3]) >= side_lo))
-    for i in big[big > 0]:
-        x, y, bw, bh, area = stats[i]
-        roi = lab[y:y + bh, x:x + bw] == i
-        if area <= a_hi and max(bw, bh) <= side_hi:
-            e = _estimate(roi, x, y)
+    for roi, x, y in _blobs(mask, a_lo, side_lo):
+        bh, bw = roi.shape
+        area = int(np.count_nonzero(roi))
+        dt = _dist(roi)
+        if dt.max() < 0.5 * Wmin:  # nothing in it is as thick as a cross's centre (0.71 W)
+            continue
+        # a lone cross has a square bounding box (it is symmetric under a quarter turn)
+        if area <= a_hi and max(bw, bh) <= side_hi and 0.6 * bh <= bw <= 1.67 * bh:
+            e = _estimate(roi, dt, x, y)
             if plausible(e):
                 out.append(e)
                 continue
-        # not a lone cross: a cross merged with a panel, a cable or tile lines, or nothing
-        m = cv2.morphologyEx(roi.astype(np.uint8), cv2.MORPH_OPEN, _rect(k2))
-        if kb < min(bw, bh):
-            # a panel thresholds as a ring (its inside is its own local mean): fill, then find it
-            solid = np.zeros_like(m)
-            cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            cv2.drawContours(solid, cs, -1, 1, -1)
-            wide = cv2.morphologyEx(solid, cv2.MORPH_OPEN, _rect(kb))
-            if wide.any():
-                m &= ~cv2.dilate(wide, np.ones((3, 3), np.uint8)) & 1
-                m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k))
-        n2, lab2, st2, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
-        for j in range(1, n2):
-            x2, y2, bw2, bh2, a2 = st2[j]
-            if 0.6 * a_lo <= a2 <= a_hi and side_lo * 0.7 <= max(bw2, bh2) <= side_hi:
-                e = _estimate(lab2[y2:y2 + bh2, x2:x2 + bw2] == j, x + x2, y + y2)
-                if plausible(e):
-                    out.append(e)
+        # not a lone cross: a cross crossed by a cable or tile lines, several merged, or nothing.
+        # At full resolution, open with about half the width of the widest thing in it (a cross's
+        # centre is 0.71 W deep): the lines go, the crosses stay.
+        if s > 1:
+            X0, Y0 = max(0, x * s - kt_f), max(0, y * s - kt_f)
+            X1, Y1 = min(full_w, (x + bw) * s + kt_f), min(full_h, (y + bh) * s + kt_f)
+            sub = cv2.morphologyEx(bright[Y0:Y1, X0:X1], cv2.MORPH_TOPHAT, _rect(kt_f))
+            _, m = cv2.threshold(sub, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
+            near = np.zeros_like(m)
+            near[y * s - Y0:(y + bh) * s - Y0, x * s - X0:(x + bw) * s - X0] = cv2.resize(
+                roi, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
+            m &= cv2.dilate(near, _rect(2 * s + 1))
+        else:
+            X0, Y0, m, sub = x, y, roi, top[y:y + bh, x:x + bw]
+        for e in _split(m, sub, X0, Y0, k2_f, s * s * a_lo, s * s * a_hi, s * side_lo, s * side_hi):
+            e = ((e[0] + 0.5) / s - 0.5, (e[1] + 0.5) / s - 0.5, e[2], e[3] / s, e[4] / s)
+            if plausible(e):
+                out.append(e)
     if not out:
         z = np.zeros(0)
         return Candidates(np.zeros((0, 2)), z, z, z)
@@ -122,17 +131,77 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
     return Candidates(centre, arr[:, 2], arr[:, 3] * s, arr[:, 4] * s)
 
 
+def _split(m0: np.ndarray, top: np.ndarray, x0: int, y0: int, k_min: int, a_lo, a_hi,
+           side_lo, side_hi):
+    """Estimates of the cross-like parts of a 0/1 mask at offset (x0, y0), after openings.
+
+    top: the top-hat image over the mask. Three tries: openings with 0.6 / 0.71 of the deepest
+    distance (the width of the widest thing in the blob, normally the cross: what is much thinner
+    goes) and with k_min (from the smallest expected width, for a cross merged with something
+    wider); and the mask at half the blob's top contrast (a cross joined to a dimmer fixture or
+    panel corner by the blur between them comes apart), opened with k_min.
+    """
+    dt = _dist(m0)
+    kcs = {int(round(0.6 * float(dt.max()) / 0.71)), int(k_min)}
+    out = []
+    for kc in sorted(kcs):
+        if kc >= 2:
+            out += _components(cv2.morphologyEx(m0, cv2.MORPH_OPEN, _rect(kc)), x0, y0, a_lo,
+                               a_hi, side_lo, side_hi)
+    level = 0.5 * float(np.percentile(top[m0 > 0], 90))
+    hi = ((top > level) & (m0 > 0)).astype(np.uint8)
+    out += _components(cv2.morphologyEx(hi, cv2.MORPH_OPEN, _rect(max(2, int(k_min)))), x0, y0,
+                       a_lo, a_hi, side_lo, side_hi)
+    return out
+
+
+def _components(m, x0, y0, a_lo, a_hi, side_lo, side_hi):
+    """Estimates of the components of a 0/1 mask of cross area and extent."""
+    out = []
+    for roi, x, y in _blobs(m, 0.6 * a_lo, side_lo * 0.7):
+        bw, bh = roi.shape[1], roi.shape[0]
+        if int(np.count_nonzero(roi)) <= a_hi and max(bw, bh) <= side_hi:
+            out.append(_estimate(roi, _dist(roi), x0 + x, y0 + y))
+    return out
+
+
+def _blobs(mask: np.ndarray, a_lo: float, side_lo: float):
+    """(roi 0/1, x, y) of each 8-connected blob of a 0/1 mask with at least this area and extent.
+
+    From the outer outlines (two-level hierarchy: a blob inside another's hole is still top
+    level): much faster than labelling the whole image. A blob's roi holds its outline filled and
+    ANDed with the mask, so its holes stay holes (anything inside them is kept with it).
+    """
+    cs, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    for ci, cont in enumerate(cs):
+        if hier[0, ci, 3] >= 0:
+            continue
+        x, y, bw, bh = cv2.boundingRect(cont)
+        # the polygon through the outline's pixel centres is about half a perimeter smaller
+        if max(bw, bh) < side_lo or cv2.contourArea(cont) + cv2.arcLength(cont, True) < a_lo:
+            continue
+        roi = np.zeros((bh, bw), np.uint8)
+        cv2.drawContours(roi, [cont], -1, 1, -1, offset=(-x, -y))
+        roi &= mask[y:y + bh, x:x + bw]
+        if np.count_nonzero(roi) >= a_lo:
+            yield roi, x, y
+
+
+def _dist(m: np.ndarray) -> np.ndarray:
+    """Euclidean distance (5x5 mask) of each pixel of a 0/1 mask to the nearest 0 outside it."""
+    p = cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    return cv2.distanceTransform(p, cv2.DIST_L2, 5)[1:-1, 1:-1]
+
+
 def _rect(k: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_RECT, (int(k), int(k)))
 
 
-def _estimate(roi: np.ndarray, x0: int, y0: int):
-    """(cx, cy, phi, W, L) of a blob given as a boolean ROI at offset (x0, y0)."""
+def _estimate(roi: np.ndarray, dt: np.ndarray, x0: int, y0: int):
+    """(cx, cy, phi, W, L) of a blob given as a 0/1 ROI at offset (x0, y0), dt its distances."""
     ys, xs = np.nonzero(roi)
     # centre: the deepest point of the blob (a cross's centre is 0.71 W from the background, its
     # arms 0.5 W), robust to an arm trimmed by a panel or a cable stub, unlike the centroid
-    m = np.pad(roi.astype(np.uint8), 1)
-    dt = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
     top = dt >= dt.max() - 0.5
     ty, tx = np.nonzero(top)
     cx, cy = tx.mean(), ty.mean()

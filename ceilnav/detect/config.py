@@ -34,7 +34,8 @@ class DetectorConfig:
     width_ratio:       (min, max) arm width / arm length. Tile-grid crossings (lines of ~1 % of a
                        tile) are far below the minimum.
     arm_width_px:      (min, max) arm width; None: arm_length_px times width_ratio.
-    threshold_offset:  a pixel is marker when it is this much beyond its local mean (grey levels).
+    threshold_offset:  a pixel is marker when it is this much beyond its local background (grey
+                       levels; white top-hat with a square wider than any cross).
     min_contrast:      minimum marker-to-background step on an edge profile (grey levels).
     max_residual_px:   maximum RMS distance of edge points from the fitted cross outline.
     min_edge_fraction: fraction of the side-edge profiles that must give an inlier edge point.
@@ -42,7 +43,8 @@ class DetectorConfig:
     downsample:        candidate search on an image reduced by this factor; None: chosen from the
                        smallest expected arm width (about 4 pixels left per arm width).
     profiles_per_side: edge profiles along each of the 8 long sides of a cross.
-    iterations:        refinement passes (edge sampling around the latest estimate).
+    iterations:        at most this many refinement passes (edge sampling around the latest
+                       estimate; a candidate stops earlier once a pass moves it < 0.05 px).
     """
 
     polarity: str = "auto"

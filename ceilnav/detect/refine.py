@@ -4,23 +4,36 @@ For every candidate (centre c, arm angle phi, width W, length L, raw pixels), al
 
 1. Side-edge profiles: along each of the 4 arms (direction d_k = phi + k pi/2) at T positions
    between the inner corner and the tip (kept clear of both by a margin), a profile across each
-   side, from the arm's midline outward past the expected edge, sampled every <= 0.5 px (bilinear).
+   side, from the arm's midline outward past the expected edge, sampled every <= 0.4 px (at most
+   25 samples; bilinear).
    The edge point is the 50 % crossing between the inner level (first samples) and the outer level
-   (last samples), linearly interpolated: unbiased for any symmetric blur.
+   (last samples), linearly interpolated: unbiased for any symmetric blur. An edge point further
+   than max(1.5 px, 0.2 W) from the median of its side of its arm is dropped (a cable or a panel
+   corner in the profile: a centre or angle error moves a whole side, an outlier alone).
 2. The edge points go to the fit space (fitspace.py) and are grouped into the two bars' four side
    lines. A bar is fitted as two parallel lines with a common normal n (smallest eigenvector of the
    pooled scatter about each line's mean): offsets c+ and c-, midline (c+ + c-)/2, width c+ - c-.
    Points further than max(3 sigma_MAD, 0.15) from their line are dropped and the fit redone (a cable
-   across an arm, a light next to a tip). The centre is the intersection of the two midlines; the
+   across an arm, a light next to a tip); sigma_MAD is pooled over the cross, except for a bar
+   that would keep under a quarter of its points, which uses its own. The centre is the
+   intersection of the two midlines; the
    angle: the circular mean of 4 alpha of the two bars gives the arm directions in fit space,
    both are mapped to raw image directions (central differences of the back mapping) and combined
    as the camera model does (``camera.symmetric_arm_angle``: four-fold mean of the two arms' raw
    image angles; under a lens the two arms are not perpendicular in the raw image).
-3. Tips: a profile along each arm's midline outward gives the half-length (50 % crossing).
+3. Tips: a profile along each arm's midline outward gives the half-length (50 % crossing). An arm
+   whose profile never falls below the 50 % level out to its end (inside the image) runs into
+   something at least as bright as the marker (a bright cross on a brighter light panel): it has
+   no tip, but does not contradict.
+
+Passes: the first from the rough candidate with half the profiles, then full passes around the
+latest estimate; a candidate is final once a pass moved it by less than CONVERGED_PX or failed
+the checks after the second pass, or after ``config.iterations`` passes.
 
 A candidate is a cross when: enough side profiles give inlier edges, the fit residual is small, the
-two bars are perpendicular and equally wide, at least 3 tips agree on the length, width and
-length are in the configured ranges, and all four tips are inside the image.
+two bars are perpendicular and equally wide, at least 3 tips agree on the length (or 2, the other
+two arms running into something brighter), width and length are in the configured ranges, and
+all four tips are inside the image.
 
 sigma_px: per-axis standard deviation of the centre from the residuals,
 ``var(midline) = s^2 / 4 (1/n+ + 1/n-)`` per bar, averaged over the two bars, in raw pixels, with
@@ -114,26 +127,44 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
     W = np.clip(cand.width.astype(float), *config.width_px)
     L = np.clip(cand.length.astype(float), *config.arm_length_px)
     T = config.profiles_per_side
-    res = None
     n_it = max(1, config.iterations)
+    parts = []
     for it in range(n_it):
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
-            res = _pass(img, sign, c, phi, W, L, T, config, space)
+            # the first pass from the rough candidate only has to get close: half the profiles
+            res = _pass(img, sign, c, phi, W, L, max(4, T // 2) if it == 0 < n_it - 1 else T,
+                        config, space)
+        # a candidate is done after the last pass, or once a pass moved it by less than
+        # CONVERGED_PX (another pass would sample the same profiles); hopeless ones are dropped
+        hopeless = (res.score < 0.4 * config.min_edge_fraction) | ~np.isfinite(res.uv).all(1)
         if it == n_it - 1:
+            done = np.ones(len(c), bool)
+        elif it == 0:
+            done = np.zeros(len(c), bool)
+        else:  # converged, or failing the checks after a second pass: final
+            done = (np.hypot(*(res.uv - c).T) < CONVERGED_PX) | ~res.ok
+        parts.append(_take(res, done & ~hopeless if it < n_it - 1 else done))
+        go = ~done & ~hopeless
+        if not go.any():
             break
-        # drop what is hopeless before the next pass
-        keep = (res.score >= 0.4 * config.min_edge_fraction) & np.isfinite(res.uv).all(1)
-        c, phi = res.uv[keep], res.theta[keep]
-        W = np.where(np.isfinite(res.width[keep]), res.width[keep], W[keep]).clip(*config.width_px)
-        L = np.where(np.isfinite(res.length[keep]) & (res.length[keep] > 0), res.length[keep],
-                     L[keep]).clip(W * 1.5, None)
-        if len(c) == 0:
-            break
-    return res
+        c, phi = res.uv[go], res.theta[go]
+        W = np.where(np.isfinite(res.width[go]), res.width[go], W[go]).clip(*config.width_px)
+        L = np.where(np.isfinite(res.length[go]) & (res.length[go] > 0), res.length[go],
+                     L[go]).clip(W * 1.5, None)
+    return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+
+
+_FIELDS = ("uv", "theta", "sigma_px", "score", "width", "length", "ok")
+CONVERGED_PX = 0.05
+
+
+def _take(r: Refined, k: np.ndarray) -> Refined:
+    return Refined(*(getattr(r, f)[k] for f in _FIELDS))
 
 
 def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -> Refined:
+    """One pass: edge profiles around the current estimate, line fits, tips and checks."""
     K = len(c)
     ang = phi[:, None] + QUARTER * np.arange(4)[None]  # (K, 4)
     D = np.stack([np.cos(ang), np.sin(ang)], -1)  # (K, 4, 2) arm directions
@@ -143,7 +174,7 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     t0, t1 = W / 2 + m, np.maximum(L / 2 - m, W / 2 + m + 1.0)
     t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0, 1, T)[None]  # (K, T)
     s_len = 0.9 * W + 2.5  # from 0.5 px outside the midline to 0.4 W + 2 px outside the edge
-    S = int(np.ceil(s_len.max() / 0.4)) + 1
+    S = min(int(np.ceil(s_len.max() / 0.4)) + 1, 25)  # samples every <= 0.4 px, or 24 steps
     u = np.linspace(0, 1, S)
     s = (-0.5 * W + 0.5)[:, None] + s_len[:, None] * u[None]  # (K, S) offset from expected edge
     # points (K, 4 arms, 2 sides, T, S, 2)
@@ -160,6 +191,12 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
         & _in_image(pts[..., -1, :], img.shape)
     step = (s_len / (S - 1))[:, None, None, None]
     s_edge = s[:, 0][:, None, None, None] + idx * step  # (K, 4, 2, T)
+    # edge points far from the median of their side of their arm (a cable or a panel corner in
+    # the profile) are dropped before the fit: a centre or angle error moves a side's edges
+    # together, an outlier alone
+    with np.errstate(all="ignore"):
+        med = _nanmedian_rows(np.where(valid, s_edge, np.nan).reshape(K * 8, T)).reshape(K, 4, 2)
+    valid &= np.abs(s_edge - med[..., None]) <= np.maximum(1.5, 0.2 * W)[:, None, None, None]
     E = base + s_edge[..., None] * out_dir[:, :, :, None, :]  # (K, 4, 2, T, 2) raw edge points
     X = space.to_fit(E.reshape(-1, 2)).reshape(E.shape)
     # group into bars b (arms b, b+2) and lines + / -
@@ -186,11 +223,18 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
         r = np.einsum("kbu,kbliu->kbli", n, G) - off[..., None]
         if it == 2:
             break
+        # points beyond 3 sigma_MAD (pooled over the cross) are dropped, except that a bar left
+        # with under a quarter of its points (tilted by an outlier, e.g. a cable across an edge)
+        # uses its own spread instead of losing everything against the other bar's
         ra = np.where(w > 0, np.abs(r), np.nan)
         with np.errstate(all="ignore"):
             mad = 1.4826 * _nanmedian_rows(ra.reshape(K, -1))
-        thr = np.maximum(3 * np.nan_to_num(mad, nan=1.0), 0.15)
-        w = (V & (np.abs(r) < thr[:, None, None, None])).astype(float)
+            mad_bar = 1.4826 * _nanmedian_rows(ra.reshape(K * 2, -1)).reshape(K, 2)
+        thr = np.maximum(3 * np.nan_to_num(mad, nan=1.0), 0.15)[:, None] * np.ones((1, 2))
+        kept = (V & (np.abs(r) < thr[:, :, None, None])).sum((2, 3))
+        weak = kept < 0.25 * np.maximum(V.sum((2, 3)), 1)
+        thr = np.where(weak, np.maximum(3 * np.nan_to_num(mad_bar, nan=1.0), 0.15), thr)
+        w = (V & (np.abs(r) < thr[:, :, None, None])).astype(float)
     cnt = w.sum(-1)  # (K, 2, 2)
     mid = off.mean(-1)  # (K, 2)
     width_fit = off[..., 0] - off[..., 1]  # (K, 2)
@@ -227,7 +271,7 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     width = np.nan_to_num(width, nan=0.0, posinf=0.0, neginf=0.0)
     r_min = 0.5 * width + 1.0
     r_max = np.nan_to_num(np.maximum(r_max, r_min + 1.0), nan=2.0)
-    R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 1000)
+    R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 64)  # tips: to about a pixel
     rr = r_min[:, None] + (r_max - r_min)[:, None] * np.linspace(0, 1, R)[None]  # (K, R)
     tp = uv[:, None, None, :] + rr[:, None, :, None] * D2[:, :, None, :]  # (K, 4, R, 2)
     ft = sign * _sample(img, tp)
@@ -245,6 +289,10 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     half_px = half_fit * scale[:, None]
     hmed = np.nan_to_num(_nanmedian_rows(np.where(tfound, half_px, np.nan)), nan=0.0)
     agree = tfound & (np.abs(half_px - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
+    # an arm that runs into something at least as bright as the marker (a bright cross on a
+    # brighter light panel) has no tip: it never falls below the threshold out to r_max, inside
+    # the image (so an arm cut by the border is not one)
+    cont = ~(ft < thr_t[:, None, None]).any(-1) & _in_image(tp[:, :, -1], img.shape)
     length = 2 * hmed
     hmed_raw = np.nan_to_num(_nanmedian_rows(np.where(tfound, half, np.nan)), nan=0.0)
     # checks
@@ -254,7 +302,8 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     ok &= perp <= np.deg2rad(4.0 if space.camera is not None else 8.0)
     wr = width_fit[:, 0] / np.where(width_fit[:, 1] == 0, 1e-9, width_fit[:, 1])
     ok &= (wr > 0.8) & (wr < 1.25)
-    ok &= agree.sum(1) >= 3
+    n_agree = agree.sum(1)
+    ok &= (n_agree >= 3) | ((n_agree == 2) & ((agree | cont).sum(1) == 4))
     lo_w, hi_w = config.width_px
     ok &= (width >= 0.8 * lo_w) & (width <= 1.2 * hi_w)
     ok &= (length >= config.arm_length_px[0]) & (length <= config.arm_length_px[1])
@@ -264,5 +313,5 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     tips = uv[:, None, :] + (reach[..., None] + config.border_margin_px) * D2
     ok &= _in_image(tips, img.shape).all(1)
     ok &= np.isfinite(uv).all(1)
-    score = frac * agree.sum(1) / 4
+    score = frac * (agree | cont).sum(1) / 4
     return Refined(uv, theta, sigma, score, width, length, ok)

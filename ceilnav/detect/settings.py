@@ -8,7 +8,7 @@
     # or, without sizes in metres, the ranges in pixels:
     # arm_length_px: [24, 320]
     # width_ratio: [0.12, 0.35]
-    threshold_offset: 30      # grey levels beyond the local mean
+    threshold_offset: 30      # grey levels beyond the local background
     min_contrast: 35
     max_residual_px: 0.4
     min_edge_fraction: 0.6
