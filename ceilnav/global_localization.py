@@ -15,6 +15,28 @@ found together:
 4. The best distinct candidates are refined by weighted least squares over their inliers
    (``refine_pose``), giving a covariance, and ranked. If another distinct pose scores within
    ``log(ambiguity_ratio)`` of the best, the answer is 'ambiguous' with every such hypothesis.
+5. Significance: could the best hypothesis be a chance alignment of false detections? Were all N
+   detections false (uniform in position and angle), a query of the pair index with tolerances
+   (tol_d, tol_t) would hit ``n_pairs(|d_ij - d| <= tol_d) (2 tol_t / (pi/2))`` map pairs, of
+   which a fraction ``2 tol_arm / (pi/2)`` passes the arm check: summed over the queries made,
+   ``Lambda``, the expected number of chance candidates. Each of the other N - 2 detections is
+   an inlier of a chance candidate with probability ``p_c = rho V_gate / (pi/2)`` (rho: crosses
+   per square metre; V_gate: the volume ``(4/3) pi g^(3/2) var_p sqrt(var_t)`` of the inlier
+   gate in (x, y, theta)). The expected number of chance candidates with n or more inliers is
+
+       E_chance(n) = Lambda * P[Binomial(N - 2, p_c) >= n - 2].
+
+   Against the real explanation (the n inliers are true detections, the pose is right), the
+   chance one needs the n inliers to be false detections: posterior odds
+
+       odds = E_chance(n) * (f / (1 - f))^n,   f = (N - n + a) / (N + a + b),
+
+   f the frame's false-detection rate (its N - n unexplained detections, with a Beta(a, b)
+   prior of mean ``prior_false_rate`` and weight ``prior_strength`` detections). When the
+   chance probability ``odds / (1 + odds)`` exceeds ``max_chance`` the answer is 'lost' ("no
+   better than chance"), with the hypotheses kept for inspection. Examples (10 x 8 map, 1.2 m
+   grid): two detections both explained, E ~ 0.02, chance 1e-4; 2 of 28 detections (a burst of
+   false crosses), E ~ 0.3, f = 0.7: chance 0.6, rejected; 3 of 28: chance ~ 1e-4, accepted.
 
 Crosses at several ceiling heights are handled by trying each height level for each detection:
 the pair invariants in metres depend on the depth the detection is placed at.
@@ -26,11 +48,11 @@ from dataclasses import dataclass, field
 from itertools import combinations
 
 import numpy as np
-from scipy.spatial import cKDTree
-from scipy.stats import chi2
+from scipy.spatial import ConvexHull, QhullError, cKDTree
+from scipy.stats import binom, chi2
 
 from ceilnav import se2, seed
-from ceilnav.angles import quarter_diff, wrap_pi
+from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
 from ceilnav.camera import Camera, CeilingRays
 from ceilnav.observations import PlanarObs, planar_obs
 from ceilnav.pair_index import PairIndex
@@ -53,6 +75,9 @@ class GlobalLocalizationConfig:
     max_one_cross_candidates: int = 64  # one detection: 4 poses per map cross, if few enough
     merge_xy: float = 0.05  # m: candidates closer than this (and merge_theta) are one
     merge_theta: float = np.radians(3.0)
+    max_chance: float = 0.05  # largest accepted probability that the best is chance (step 5)
+    prior_false_rate: float = 0.05  # prior fraction of false detections (step 5)
+    prior_strength: float = 10.0  # its weight, in detections
 
 
 @dataclass
@@ -74,6 +99,7 @@ class GlobalResult:
     hypotheses: list[Hypothesis] = field(default_factory=list)
     probabilities: np.ndarray = field(default_factory=lambda: np.zeros(0))
     reason: str = ""
+    chance: float = float("nan")  # probability that the best is a chance alignment (step 5)
 
     @property
     def best(self) -> Hypothesis | None:
@@ -103,7 +129,9 @@ class GlobalLocalizer:
         self.index = PairIndex(self.xyt, max_dist, scale_d=config.n_sigma * 0.003,
                                scale_theta=config.n_sigma * np.radians(0.3))
         self._pair_levels = self.level_of[self.index.pairs] if len(self.index) else None
+        self._pair_d_sorted = np.sort(self.index.d)  # (P,) for the chance count (step 5)
         self.gate = chi2.ppf(1 - config.gate_p, 3)
+        self.level_density = np.array([len(m) for m in self.level_members]) / _map_area(self.xyt)
 
     def crosses_near(self, xy, radius: float) -> np.ndarray:
         """Indices of map crosses within ``radius`` of the point xy (2,), all heights."""
@@ -121,11 +149,34 @@ class GlobalLocalizer:
                         for d in self.level_depth]
         if n == 1:
             return self._one_cross(obs_by_level)
-        cands = self._pair_candidates(obs_by_level)
+        cands, n_chance = self._pair_candidates(obs_by_level)
         if len(cands) == 0:
             return GlobalResult("lost", reason="no pair of detections matches a pair of map crosses")
         scores, _, _ = self._verify(cands, obs_by_level)
-        return self._rank(cands, scores, obs_by_level)
+        res = self._rank(cands, scores, obs_by_level)
+        if res.hypotheses:
+            res.chance = self._chance(n_chance, res.best.n_inliers, obs_by_level)
+            if res.chance > self.config.max_chance:
+                res.status = "lost"
+                res.reason = (f"no better than chance: {res.best.n_inliers} of {n} detections "
+                              f"explained, chance probability {res.chance:.2g}")
+        return res
+
+    def _chance(self, n_chance: float, n_inliers: int, obs_by_level) -> float:
+        """The probability that the best hypothesis, with ``n_inliers``, is chance (step 5)."""
+        cfg, n = self.config, len(obs_by_level[0])
+        p_c = 0.0
+        for rho, obs in zip(self.level_density, obs_by_level):
+            var_p = 0.5 * np.trace(obs.cov_p, axis1=1, axis2=2) + cfg.map_sigma_xy ** 2  # (N,)
+            var_t = obs.sigma_phi ** 2 + cfg.map_sigma_theta ** 2
+            v_gate = 4.0 / 3.0 * np.pi * self.gate ** 1.5 * float(np.mean(var_p * np.sqrt(var_t)))
+            p_c += rho * v_gate / QUARTER
+        extra = n_inliers - 2  # beyond the pair that made the candidate
+        tail = 1.0 if extra <= 0 else float(binom.sf(extra - 1, n - 2, min(p_c, 1.0)))
+        a = cfg.prior_false_rate * cfg.prior_strength
+        f = (n - n_inliers + a) / (n + cfg.prior_strength)
+        odds = n_chance * tail * (f / (1.0 - f)) ** n_inliers
+        return odds / (1.0 + odds)
 
     # ------------------------------------------------------------------------------------------
     def _one_cross(self, obs_by_level) -> GlobalResult:
@@ -142,9 +193,11 @@ class GlobalLocalizer:
         status = "ambiguous" if len(hyps) > 1 else "ok"
         return GlobalResult(status, hyps, probs, reason="one cross: a quarter-turn symmetry")
 
-    def _pair_candidates(self, obs_by_level) -> np.ndarray:
-        """Candidate poses (K, 3) from matching detection pairs to map pairs."""
+    def _pair_candidates(self, obs_by_level):
+        """Candidate poses (K, 3) from matching detection pairs to map pairs, and Lambda, the
+        number of candidates that false detections would give on average (docstring, step 5)."""
         cfg, n = self.config, len(obs_by_level[0])
+        n_chance = 0.0
         det_pairs = list(combinations(range(n), 2))
         if len(det_pairs) > cfg.max_detection_pairs:  # prefer long baselines: better heading
             base = obs_by_level[0].p
@@ -162,17 +215,21 @@ class GlobalLocalizer:
                     var_d = u @ (oa.cov_p[a] + ob.cov_p[b]) @ u + 2 * cfg.map_sigma_xy ** 2
                     var_t = oa.sigma_phi[a] ** 2 + ob.sigma_phi[b] ** 2 + 2 * cfg.map_sigma_theta ** 2
                     dth = ob.phi[b] - oa.phi[a]
-                    hits = self.index.query(d, dth, cfg.n_sigma * np.sqrt(var_d),
-                                            cfg.n_sigma * np.sqrt(var_t))
+                    tol_d, tol_t = cfg.n_sigma * np.sqrt(var_d), cfg.n_sigma * np.sqrt(var_t)
+                    tol_arm = cfg.n_sigma * np.sqrt(oa.sigma_phi[a] ** 2
+                                                    + cfg.map_sigma_theta ** 2)
+                    n_len = np.searchsorted(self._pair_d_sorted, d + tol_d, "right") \
+                        - np.searchsorted(self._pair_d_sorted, d - tol_d, "left")
+                    n_chance += n_len * min(1.0, 2 * tol_t / QUARTER) \
+                        * min(1.0, 2 * tol_arm / QUARTER)
+                    hits = self.index.query(d, dth, tol_d, tol_t)
                     if n_levels > 1 and len(hits):
                         lv = self.level_of[hits]
                         hits = hits[(lv[:, 0] == la) & (lv[:, 1] == lb)]
                     if len(hits) == 0:
                         continue
-                    out.append(self._poses_from_pairs(hits, oa.xyt[a], ob.xyt[b],
-                                                      cfg.n_sigma * np.sqrt(oa.sigma_phi[a] ** 2
-                                                                            + cfg.map_sigma_theta ** 2)))
-        return np.concatenate(out) if out else np.zeros((0, 3))
+                    out.append(self._poses_from_pairs(hits, oa.xyt[a], ob.xyt[b], tol_arm))
+        return (np.concatenate(out) if out else np.zeros((0, 3))), n_chance
 
     def _poses_from_pairs(self, hits, obs_a, obs_b, tol_arm) -> np.ndarray:
         """Vectorised 1.4: poses (K, 3) for map pairs hits (K, 2) seen as obs_a, obs_b (3,)."""
@@ -273,6 +330,19 @@ def _dedupe(hyps, cfg) -> list[Hypothesis]:
                or abs(wrap_pi(h.pose[2] - o.pose[2])) > cfg.merge_theta for o in out):
             out.append(h)
     return out
+
+
+def _map_area(xyt) -> float:
+    """Floor area (m^2) the map covers: its convex hull grown by half a metre all round (so that
+    a map of a row of crosses, or of one, has an area), for the crosses' density."""
+    xy = np.asarray(xyt, float)[:, :2]
+    margin = 0.5
+    try:
+        hull = ConvexHull(xy)
+        return float(hull.volume + hull.area * margin + np.pi * margin ** 2)
+    except (QhullError, ValueError):  # fewer than 3 crosses, or all on a line
+        span = float(np.ptp(xy, axis=0).max()) if len(xy) else 0.0
+        return 2 * margin * span + np.pi * margin ** 2
 
 
 def footprint_diameter(camera: Camera, depth: float) -> float:

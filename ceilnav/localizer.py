@@ -13,8 +13,13 @@ measurement likelihood, pruned when they fall behind.
 
 Per frame:
 1. Predict every hypothesis with the odometry increment, noise from the Probabilistic Robotics
-   odometry model (ceilnav.odometry; alpha1..alpha4 plus a per-step floor). Without odometry a
-   random-walk model with ``no_odometry_sigma_*`` per frame is used.
+   odometry model (ceilnav.odometry; alpha1..alpha4 plus a per-step floor). Without odometry the
+   robot moves at an unknown velocity, the same over the gap: after tau seconds since the last
+   fix (an odometry reading or an update from crosses) the pose has moved by ``v tau`` with v of
+   sigma ``no_odometry_sigma_speed`` (m/s, each axis) and ``no_odometry_sigma_turn`` (rad/s), so
+   the variance added from t0 to t1 is ``sigma_v^2 (tau1^2 - tau0^2)``: sigma grows linearly
+   with tau (a random walk, sqrt(tau), would claim a moving robot stays close). With crosses in
+   every frame tau is one frame and this is ``(sigma_v dt)^2`` per frame.
 2. Associate: each detection, placed on the ceiling through the calibrated camera, is matched to
    the nearest map cross and accepted when its innovation passes a chi-square gate (position and
    the angle residual modulo pi/2); one detection per map cross.
@@ -28,10 +33,19 @@ Per frame:
    When the best hypothesis fails to explain two or more detections, or there is none, global
    localization runs (a kidnapped robot?). Its hypotheses replace the bank at once when it is
    sure and explains more detections, or after ``kidnap_frames`` contradicted frames in a row.
-   A contradicted belief is reported as 'lost', never as a confident pose.
+   A frame contradicts a hypothesis when it leaves two or more detections unexplained and fewer
+   than ``confirm_matches`` of them match (two crosses where the hypothesis expects them are no
+   chance: a moved robot would not see them; the rest are false detections). A hypothesis too
+   uncertain for nearest-cross association (position sigma above ``lost_sigma_xy``) is not
+   updated: global localization places the robot instead. Global localization's answer is
+   adopted only when it is better than chance (ceilnav.global_localization, step 5); adopted
+   while the belief was lost (not in the frame of a contradiction with a sure, better answer),
+   it is reported 'ambiguous' until a later frame confirms it (``confirm_matches`` crosses
+   matched at the pose the odometry predicts). A contradicted belief is reported as 'lost',
+   never as a confident pose.
 5. Status: 'lost' without hypotheses or when the best one's position sigma exceeds
    ``lost_sigma_xy``; 'ambiguous' when a rival hypothesis is within ``ambiguity_log_ratio`` of the
-   best; else 'ok'.
+   best or the best is an unconfirmed relocalization; else 'ok'.
 
 Detections that carry their own centre sigma (the detector's ``sigma_px``) are floored at
 ``min_sigma_px``: on rendered drives the detector's per-detection errors are 0.045 px RMS, but a
@@ -72,19 +86,24 @@ class LocalizerConfig:
     """Noise models, gates and hypothesis management. Units: metres, radians, pixels."""
 
     odometry_noise: OdometryNoise = OdometryNoise()
-    no_odometry_sigma_xy: float = 0.05  # m per frame, random walk when there is no odometry
-    no_odometry_sigma_theta: float = np.radians(3.0)
+    # without odometry: unknown velocity, sigma per axis (m/s) and turn rate (rad/s); the pose
+    # sigma grows as sigma * (time since the last odometry reading or cross update)
+    no_odometry_sigma_speed: float = 0.5
+    no_odometry_sigma_turn: float = np.radians(30.0)
     sigma_px: float = 0.3  # detection centre sigma when the detections carry none
     min_sigma_px: float = 0.08  # floor on the detections' own sigmas (see below)
     sigma_theta: float = np.radians(0.5)  # image-angle sigma of a detection
     map_sigma_xy: float = 0.0  # added to every map cross without a covariance of its own
     map_sigma_theta: float = 0.0
     gate_p: float = 1e-4  # association gate, chi-square tail probability with 3 dof
-    iterations: int = 2  # iterated EKF
+    iterations: int = 2  # iterated EKF (at most)
+    relinearise_tol: float = 0.01  # iterate only if the step's linearisation error is above
+    # this fraction of the posterior position sigma (see _update)
     max_hypotheses: int = 64
     prune_log_ratio: float = np.log(1e6)
     ambiguity_log_ratio: float = np.log(100.0)
     kidnap_frames: int = 3
+    confirm_matches: int = 2  # matched crosses that confirm a hypothesis in a frame
     p_detect: float = 0.9  # probability that a cross well inside the image is detected
     expected_margin_px: float = 40.0  # a cross this far inside the image is expected to be seen
     lost_sigma_xy: float = 0.5
@@ -100,6 +119,7 @@ class Track:
     log_w: float = 0.0
     bad_frames: int = 0
     map_term: np.ndarray | None = None  # (3, 3) pose error from the map's errors (see _update)
+    confirmed: bool = True  # False: a relocalization from 'lost' no frame has confirmed yet
     near: dict = field(default_factory=dict, repr=False)  # level -> _NearCache (see _nearest)
 
 
@@ -164,22 +184,25 @@ class Localizer:
         self.mount_cov = None if mount_cov is None else np.asarray(mount_cov, float)
         self.tracks: list[Track] = []
         self._last_odom = None
-        self._Q_no_odometry = np.diag([config.no_odometry_sigma_xy ** 2] * 2
-                                      + [config.no_odometry_sigma_theta ** 2])
+        self._last_t = None  # time of the previous frame
+        self._fix_t = None  # time of the last odometry reading or update from crosses
+        self._var_v = np.array([config.no_odometry_sigma_speed ** 2] * 2
+                               + [config.no_odometry_sigma_turn ** 2])
         self._mount_xy = np.array([camera.mount.x, camera.mount.y])
         self._near_radius = 2.0 * self._reach  # candidate crosses cached around a track (_nearest)
         self._xyt_list = self.xyt.tolist()  # the map as Python floats, for the per-detection maths
 
     def reset(self, pose=None, cov=None):
         """Forget everything; optionally start from a prior pose (3,) with covariance (3, 3)."""
-        self._last_odom = None
+        self._last_odom = self._last_t = self._fix_t = None
         self.tracks = [] if pose is None else [Track(np.array(pose, float), np.array(cov, float))]
 
     # ------------------------------------------------------------------------------------------
     def step(self, t: float, odom, uv, theta, sigma_px=None) -> LocalizerOutput:
         """Process one frame: odometry pose (3,) or None, detections uv (K, 2) and theta (K,)."""
         cfg = self.config
-        self._predict(odom)
+        t = float(t)
+        self._predict(t, odom)
         uv = np.asarray(uv, float).reshape(-1, 2)
         theta = np.asarray(theta, float).reshape(-1)
         k = len(uv)
@@ -188,34 +211,59 @@ class Localizer:
         n_matched = 0
         if k:
             rays = self.camera.unproject(uv, theta)
-            matched_best = self._update_all(self._frame(rays, sig))
-            n_matched = matched_best
             best = self._best()
-            if best is None or best.bad_frames > 0:
+            vague = best is not None and max(best.cov[0, 0], best.cov[1, 1]) \
+                > cfg.lost_sigma_xy ** 2
+            if not vague:
+                n_matched = self._update_all(self._frame(rays, sig))
+                if n_matched:
+                    self._fix_t = t
+                    if odom is None:  # fixed by crosses during an odometry gap (see _predict)
+                        self._last_odom = None
+                best = self._best()
+            if best is None or vague or best.bad_frames > 0:
                 # contradicted (or no belief): a kidnapping? Replace the bank when global
-                # localization explains more, or when the contradiction has lasted.
+                # localization is sure and explains more, or when the belief is lost (no
+                # hypothesis, too vague to associate, contradicted for kidnap_frames frames).
                 res = self.global_localizer.localize(rays, sig, cfg.sigma_theta)
-                persistent = best is None or best.bad_frames >= cfg.kidnap_frames
-                better = res.status == "ok" and res.best.n_inliers > matched_best
-                if res.hypotheses and (better or persistent):
-                    self._adopt(res)
+                lost = vague or (best is not None and best.bad_frames >= cfg.kidnap_frames)
+                better = res.status == "ok" and res.best.n_inliers > n_matched
+                if res.hypotheses and res.status != "lost" and (better or lost or best is None):
+                    # from a lost belief: 'ambiguous' until a frame confirms it
+                    self._adopt(res, confirmed=best is None or (better and not lost))
                     event, n_matched = "relocalized", res.best.n_inliers
+                    self._fix_t = t
+                    if odom is None:
+                        self._last_odom = None
         self._manage()
         return self._output(t, k, n_matched, event)
 
     # ------------------------------------------------------------------------------------------
-    def _predict(self, odom):
+    def _predict(self, t: float, odom):
+        """Move the hypotheses to time t: by the odometry increment, or without odometry by the
+        unknown-velocity model (module docstring, step 1).
+
+        An odometry reading is the integrated pose, so the increment across a gap in the stream
+        is still the motion over the gap, unless the pose was meanwhile fixed by crosses (then
+        the increment would count that motion twice): the next reading restarts the stream.
+        """
         cfg = self.config
+        t_prev, self._last_t = self._last_t, t
         if odom is not None and self._last_odom is not None:
             delta = relative_motion(self._last_odom, odom)
             Q = cfg.odometry_noise.covariance(delta)
         else:
             delta = np.zeros(3)
-            Q = self._Q_no_odometry
-            if self._last_odom is None and odom is not None:
-                Q = np.zeros((3, 3)) if not self.tracks else Q
+            if t_prev is None or self._fix_t is None or not self.tracks:
+                Q = None
+            else:
+                tau0, tau1 = max(t_prev - self._fix_t, 0.0), max(t - self._fix_t, 0.0)
+                Q = np.diag(self._var_v * max(tau1 * tau1 - tau0 * tau0, 0.0))
         if odom is not None:
             self._last_odom = np.asarray(odom, float)
+            self._fix_t = t
+        if Q is None:
+            return
         for tr in self.tracks:
             tr.pose, tr.cov = predict(tr.pose, tr.cov, delta, Q)
 
@@ -393,7 +441,9 @@ class Localizer:
         rows = [n for n in range(k) if assign[n] >= 0]
         n_unmatched = k - len(rows)
         tr.log_w -= self._unmatched_penalty * n_unmatched
-        tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 else 0
+        confirming = len(rows) >= cfg.confirm_matches
+        tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 and not confirming else 0
+        tr.confirmed = tr.confirmed or confirming
         if not rows:
             return 0, k, np.zeros(0, int)
         used = [best[n] for n in rows]
@@ -415,9 +465,18 @@ class Localizer:
             tr.log_w += -0.5 * (maha + logdet)
         x = [prior[0] - step[0], prior[1] - step[1], prior[2] - step[2]]
         lins = None
+        h_max = None
         for _ in range(cfg.iterations - 1):
-            if abs(step[2]) < 1e-3 and math.hypot(step[0], step[1]) < 1e-3:
-                break  # the linearisation error of a step this small is below a micrometre
+            # h = R(th)^T (m - xy) is linear in xy and in the angle residual; its second-order
+            # terms in a step (dxy, dth) are at most |dth| (|dxy| + |h| |dth| / 2): when that is
+            # below relinearise_tol of the posterior position sigma, another iteration would
+            # move the pose by less than that
+            if h_max is None:
+                h_max = math.sqrt(max(b[2][3] * b[2][3] + b[2][4] * b[2][4] for b in used))
+            dth = abs(step[2])
+            eps = dth * (math.hypot(step[0], step[1]) + 0.5 * h_max * dth)
+            if eps * eps < cfg.relinearise_tol ** 2 * min(H_inv[0][0], H_inv[1][1]):
+                break
             c, s = math.cos(x[2]), math.sin(x[2])
             lins = [(_linearise(x[0], x[1], x[2], c, s, self._xyt_list[b[1]], b[6], b[7], b[8]),
                      b[4]) for b in used]
@@ -471,10 +530,10 @@ class Localizer:
         J = np.array([[-c, s, c * -my - s * mx], [-s, -c, s * -my + c * mx], [0.0, 0.0, -1.0]])
         return J @ self.mount_cov @ J.T
 
-    def _adopt(self, res):
+    def _adopt(self, res, confirmed: bool):
         """Replace the hypotheses by global localization's, weighted by their probabilities."""
         logp = np.log(np.maximum(res.probabilities, 1e-300))
-        self.tracks = [Track(h.pose.copy(), h.cov.copy(), float(lp))
+        self.tracks = [Track(h.pose.copy(), h.cov.copy(), float(lp), confirmed=confirmed)
                        for h, lp in zip(res.hypotheses, logp)]
 
     def _best(self) -> Track | None:
@@ -513,7 +572,7 @@ class Localizer:
             probs /= probs.sum()
         best = self.tracks[0]
         status = "ok"
-        if len(lw) > 1 and lw[1] >= lw[0] - cfg.ambiguity_log_ratio:
+        if len(lw) > 1 and lw[1] >= lw[0] - cfg.ambiguity_log_ratio or not best.confirmed:
             status = "ambiguous"
         var_x, var_y = float(best.cov[0, 0]), float(best.cov[1, 1])
         if math.sqrt(max(var_x, var_y)) > cfg.lost_sigma_xy or best.bad_frames:

@@ -9,6 +9,12 @@
     kidnap_frames: 3
     ambiguity_ratio: 100          # a rival this close (likelihood ratio) makes 'ambiguous'
     lost_sigma_xy: 0.5            # m
+    no_odometry_sigma_speed: 0.5  # m/s: without odometry, sigma of the unknown velocity
+    no_odometry_sigma_turn_deg: 30  # deg/s: and of the unknown turn rate
+
+Without odometry the pose sigma grows linearly with the time since the last odometry reading or
+update from crosses: ``sigma = no_odometry_sigma_speed * tau`` (an unknown velocity, constant
+over the gap; docs/localization.md).
 
 Every key is optional; unknown keys are an error (a typo should not pass silently).
 """
@@ -27,7 +33,7 @@ from ceilnav.odometry import OdometryNoise
 
 FORMAT = "ceilnav.localizer-config"
 KEYS = ("sigma_px", "sigma_theta_deg", "odometry_alpha", "gate_p", "kidnap_frames",
-        "ambiguity_ratio", "lost_sigma_xy")
+        "ambiguity_ratio", "lost_sigma_xy", "no_odometry_sigma_speed", "no_odometry_sigma_turn_deg")
 
 
 def config_to_dict(cfg: LocalizerConfig) -> dict:
@@ -37,7 +43,9 @@ def config_to_dict(cfg: LocalizerConfig) -> dict:
             "odometry_alpha": [float(a) for a in cfg.odometry_noise.alpha],
             "gate_p": cfg.gate_p, "kidnap_frames": cfg.kidnap_frames,
             "ambiguity_ratio": float(np.exp(cfg.ambiguity_log_ratio)),
-            "lost_sigma_xy": cfg.lost_sigma_xy}
+            "lost_sigma_xy": cfg.lost_sigma_xy,
+            "no_odometry_sigma_speed": cfg.no_odometry_sigma_speed,
+            "no_odometry_sigma_turn_deg": float(np.degrees(cfg.no_odometry_sigma_turn))}
 
 
 def read_localizer_config(path, base: LocalizerConfig = LocalizerConfig()) -> LocalizerConfig:
@@ -77,4 +85,10 @@ def read_localizer_config(path, base: LocalizerConfig = LocalizerConfig()) -> Lo
         kw["ambiguity_log_ratio"] = float(np.log(r))
     if "lost_sigma_xy" in doc:
         kw["lost_sigma_xy"] = expect_number(doc["lost_sigma_xy"], path, "lost_sigma_xy", **pos)
+    if "no_odometry_sigma_speed" in doc:
+        kw["no_odometry_sigma_speed"] = expect_number(doc["no_odometry_sigma_speed"], path,
+                                                      "no_odometry_sigma_speed", **pos)
+    if "no_odometry_sigma_turn_deg" in doc:
+        kw["no_odometry_sigma_turn"] = np.radians(expect_number(
+            doc["no_odometry_sigma_turn_deg"], path, "no_odometry_sigma_turn_deg", **pos))
     return replace(base, **kw)

@@ -700,9 +700,6 @@ def test_localizer_burst_of_false_detections(seed):
     assert _err(outs[-1], truth[-1]) < 0.003
 
 
-@pytest.mark.xfail(strict=True, reason="localizer bug (reported): under 25 false crosses a "
-                   "frame, global localization adopts a hypothesis made of false detections "
-                   "and reports it 'ok' 2 m off (seed 21, frame 68)")
 def test_localizer_heavy_burst_of_false_detections():
     truth, outs = _burst_run(21, 25)
     _never_confidently_wrong(outs, truth)
@@ -787,10 +784,6 @@ def test_localizer_blind_for_6_s_on_odometry_then_back():
     assert back and back[0] <= 123
 
 
-@pytest.mark.xfail(strict=True, reason="localizer bug (reported): with neither odometry nor "
-                   "detections the random walk (no_odometry_sigma_xy per frame) grows sigma as "
-                   "sqrt(n) while a moving robot's error grows as n: 'ok' 1.3 m off (NEES 26) "
-                   "after 2.5 s at 0.5 m/s, where it should say 'lost'")
 def test_localizer_blind_without_odometry_reports_lost_then_recovers():
     """Neither detections nor odometry for 6 s: the belief should dissolve to 'lost' (not a
     confident stale pose), and relocalize when the crosses come back."""

@@ -121,3 +121,38 @@ def test_pair_index_matches_brute_force():
         assert got == want
         found += len(want) > 0
     assert found > 25
+
+
+def test_a_pair_of_false_detections_is_no_better_than_chance():
+    """Among many false detections a hypothesis that explains two of them (a chance match of a
+    map pair) is 'lost' ("no better than chance"), never 'ok' at a wrong pose; two true
+    detections alone, or three true among the false ones, are accepted."""
+    rng = np.random.default_rng(8)
+    xyt = jittered_grid(rng, 10, 8, 1.2, 0.2)
+    gl = GlobalLocalizer(xyt, CAM)
+    n_wrong_ok = n_rejected = 0
+    for pose, rays in kidnapped_views(rng, xyt, 40, n_det=2):
+        alone = gl.localize(rays, SIGMA_PX, SIGMA_TH)
+        assert alone.status != "lost" and alone.chance < 1e-3  # 'ambiguous': a rival pair
+        assert any(np.hypot(*(h.pose[:2] - pose[:2])) < 0.005 for h in alone.hypotheses)
+        fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (25, 2)),
+                             rng.uniform(0, np.pi / 2, 25))
+        from ceilnav.camera import CeilingRays
+        res = gl.localize(CeilingRays(fake.a, fake.phi, fake.da_dq), SIGMA_PX, SIGMA_TH)
+        if res.hypotheses:  # only false detections: whatever matched is chance
+            n_rejected += res.status == "lost" and "chance" in res.reason
+            n_wrong_ok += res.status == "ok"
+    assert n_wrong_ok == 0 and n_rejected >= 2
+    n_ok = 0
+    for pose, rays in kidnapped_views(rng, xyt, 6, n_det=3):
+        fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (10, 2)),
+                             rng.uniform(0, np.pi / 2, 10))
+        from ceilnav.camera import CeilingRays
+        both = CeilingRays(np.r_[rays.a, fake.a], np.r_[rays.phi, fake.phi],
+                           np.r_[rays.da_dq, fake.da_dq])
+        res = gl.localize(both, SIGMA_PX, SIGMA_TH)
+        right = res.best is not None and np.hypot(*(res.best.pose[:2] - pose[:2])) < 0.005
+        assert res.status != "ok" or right
+        assert not (right and "chance" in res.reason)  # a true triple is never called chance
+        n_ok += res.status == "ok"
+    assert n_ok >= 4  # (lost otherwise: the true pair not among the longest 20 pairs tried)

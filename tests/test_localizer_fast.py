@@ -91,8 +91,10 @@ def _reference_update(loc, pose, cov, uv, theta, cfg, rivals):
         S_st = J_st @ cov @ J_st.T + R_st
         d_log_w = -0.5 * (r_st @ np.linalg.solve(S_st, r_st) + np.linalg.slogdet(S_st)[1])
     x = pose - step
+    h_max = np.max(np.hypot(*(r[:, :2] + best["p"]).T))  # |R^T (m - xy)| at the prior
     for _ in range(cfg.iterations - 1):
-        if abs(step[2]) < 1e-3 and np.hypot(step[0], step[1]) < 1e-3:
+        eps = abs(step[2]) * (np.hypot(step[0], step[1]) + 0.5 * h_max * abs(step[2]))
+        if eps < cfg.relinearise_tol * np.sqrt(np.diag(np.linalg.inv(H))[:2].min()):
             break
         r, J, _ = cross_residual(x, loc.xyt[best["j"]], best["p"], best["phi"])
         J_st, r_st = J.reshape(-1, 3), r.reshape(-1)
