@@ -13,3 +13,6 @@ gate_p: 1.0e-4           # association gate: chi-square tail probability, 3 dof
 kidnap_frames: 3         # contradicted frames in a row before the belief is replaced anyway
 ambiguity_ratio: 100     # a rival hypothesis within this likelihood ratio: 'ambiguous'
 lost_sigma_xy: 0.5       # m: a position sigma above this is reported 'lost'
+no_odometry_sigma_speed: 0.5    # m/s: without odometry, the robot's unknown velocity (constant
+                                # over the gap): the position sigma grows by this per second
+no_odometry_sigma_turn_deg: 30  # deg/s: and its unknown turn rate
