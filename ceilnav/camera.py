@@ -29,13 +29,12 @@ Example:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import mrcal
 import numpy as np
 
-from ceilnav.angles import QUARTER as _QUARTER, quarter_diff, wrap_quarter
+from ceilnav.angles import quarter_diff, wrap_quarter
 
 
 @dataclass(frozen=True)
@@ -96,18 +95,22 @@ def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
     d2 = A u(phi + pi/2) the arms' image angles move at d alpha_1/d phi = (d1 x d2)/|d1|^2 and
     d alpha_2/d phi = (d1 x d2)/|d2|^2, and their mean is the slope. Two steps reach 1e-13 rad.
 
-    A handful of detections (a tracking frame) is solved one by one in Python floats, the same
-    steps as the array form in real arithmetic (tests/test_model.py checks they agree to 1e-12
-    rad, and re-projected to 1e-9 px): below about
-    ``_SCALAR_MAX`` rows the array form's per-call overhead costs more than the loop.
+    A handful of detections (a tracking frame) is solved by a compiled loop,
+    ``ceilnav._kernels.arm_angles``: the same steps as the array form, which is its specification
+    (tests/test_model.py checks they agree to 1e-12 rad, and re-projected to 1e-9 px). Below about
+    ``_SCALAR_MAX`` rows the array form's per-call overhead costs more than the loop; numba is
+    imported on the first such call.
     """
     if len(theta_i) <= _SCALAR_MAX:
-        return _arm_angle_scalar(theta_i, dq_da, iterations)
+        from ceilnav._kernels import arm_angles  # numba, on first use only
+
+        return arm_angles(np.ascontiguousarray(theta_i, float), np.ascontiguousarray(dq_da, float),
+                          int(iterations))
     return _arm_angle_arrays(theta_i, dq_da, iterations)
 
 
 _ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
-_SCALAR_MAX = 12  # rows up to which arm_angle_from_image loops in Python floats
+_SCALAR_MAX = 12  # rows up to which arm_angle_from_image uses the compiled loop
 
 
 def _arm_angle_arrays(theta_i, dq_da, iterations: int = 2):
@@ -126,38 +129,6 @@ def _arm_angle_arrays(theta_i, dq_da, iterations: int = 2):
         slope = 0.5 * cross * (1 / (d1x * d1x + d1y * d1y) + 1 / (d2x * d2x + d2y * d2y))
         phi = phi - r / slope
     return wrap_quarter(phi)
-
-
-def _arm_angle_scalar(theta_i, dq_da, iterations: int = 2) -> np.ndarray:
-    """arm_angle_from_image one row at a time in Python floats (the same steps as the arrays).
-
-    For each arm direction (x, y) = |d| (cos alpha, sin alpha): ``(u, v) = (x^2 - y^2, 2 x y)`` is
-    (x + iy)^2, and ``exp(4i alpha) = (u^2 - v^2, 2 u v) / (u^2 + v^2)``; written out inline.
-    """
-    out = []
-    atan2, cos, sin, quarter, half = math.atan2, math.cos, math.sin, _QUARTER, _QUARTER / 2
-    for th, ((a00, a01), (a10, a11)) in zip(np.asarray(theta_i, float).tolist(),
-                                            np.asarray(dq_da, float).tolist()):
-        c, s = cos(th), sin(th)
-        x1, y1, x2, y2 = a11 * c - a01 * s, a00 * s - a10 * c, -a11 * s - a01 * c, a10 * s + a00 * c
-        half_cross = 0.5 * (a00 * a11 - a01 * a10)  # d1 x d2 = det(A) for every phi
-        for it in range(iterations + 1):
-            if it:
-                c, s = cos(phi), sin(phi)
-                x1, y1, x2, y2 = a00 * c + a01 * s, a10 * c + a11 * s, a01 * c - a00 * s, \
-                    a11 * c - a10 * s
-            xx1, yy1, xx2, yy2 = x1 * x1, y1 * y1, x2 * x2, y2 * y2
-            u1, v1, u2, v2 = xx1 - yy1, 2.0 * x1 * y1, xx2 - yy2, 2.0 * x2 * y2
-            n1, n2 = u1 * u1 + v1 * v1, u2 * u2 + v2 * v2
-            angle = (atan2(2.0 * u1 * v1 / n1 + 2.0 * u2 * v2 / n2,
-                           (u1 * u1 - v1 * v1) / n1 + (u2 * u2 - v2 * v2) / n2) / 4) % quarter
-            if it == 0:
-                phi = angle  # the start: back-mapped arms
-                continue
-            r = (angle - th + half) % quarter - half
-            phi = phi - r / (half_cross * (1.0 / (xx1 + yy1) + 1.0 / (xx2 + yy2)))
-        out.append(phi % quarter)
-    return np.array(out, float)
 
 
 @dataclass(frozen=True)

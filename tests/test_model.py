@@ -164,6 +164,23 @@ def test_projection_gradients_match_finite_differences():
         assert np.allclose(num, dq_dmark[:, :, j], atol=1e-3, rtol=1e-5)
 
 
+def test_projection_depth_gradient_matches_finite_differences():
+    cam = _real_camera(True)
+    rng = np.random.default_rng(6)
+    poses = np.c_[rng.uniform(-1, 1, (20, 2)), rng.uniform(-3, 3, 20)]
+    marks = np.c_[poses[:, :2] + rng.uniform(-0.7, 0.7, (20, 2)), rng.uniform(0, 1.5, 20)]
+    depth = rng.uniform(1.8, 3.2, 20)
+    out = cam.project(poses, marks, depth, get_gradients=True, get_depth_gradient=True)
+    plain = cam.project(poses, marks, depth, get_gradients=True)
+    for a, b in zip(out[:4], plain):
+        np.testing.assert_array_equal(a, b)
+    eps = 1e-6
+    num = (cam.project(poses, marks, depth + eps)[0]
+           - cam.project(poses, marks, depth - eps)[0]) / (2 * eps)
+    assert np.abs(out[4]).max() > 10.0  # pixels per metre of depth: not a zero test
+    assert np.allclose(num, out[4], atol=1e-3, rtol=1e-5)
+
+
 def test_opencv_lens_through_mrcal_matches_opencv_projectpoints():
     import cv2
     cam = _real_camera(False, tilt=(0.0, 0.0))
@@ -191,3 +208,43 @@ def test_the_worked_example_of_docs_conventions(mirrored, v, theta_deg):
     q, th = cam.project(np.array([[2.0, 1.0, np.pi / 2]]), np.array([[1.5, 1.2, np.radians(10)]]))
     assert np.allclose(q, [[440.0, v]], atol=1e-9)
     assert np.isclose(np.degrees(th[0]), theta_deg, atol=1e-9)
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+@pytest.mark.parametrize("tilt", [(0.0, 0.0), (0.03, -0.02)])
+def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
+    """A handful of detections (a tracking frame) has its arm angles solved in Python floats,
+    larger batches with arrays (camera._arm_angle_scalar / _arm_angle_arrays): same rays, and
+    re-projected through the model the same pixels to 1e-9 px and image angles to 1e-12 rad
+    (distortion, tilt, mirroring, the projection gradients in da/dq)."""
+    from ceilnav import camera as camera_module
+
+    rng = np.random.default_rng(21)
+    cam = _real_camera(mirrored, tilt)
+    n = 4 * camera_module._SCALAR_MAX + 4
+    q = rng.uniform([0.0, 0.0], [1279.0, 959.0], (n, 2))
+    th = rng.uniform(0.0, np.pi / 2, n)
+    big = cam.unproject(q, th)  # the array form
+    small = [cam.unproject(q[i:i + 5], th[i:i + 5]) for i in range(0, n, 5)]  # the scalar form
+    a = np.concatenate([r.a for r in small])
+    phi = np.concatenate([r.phi for r in small])
+    assert np.allclose(a, big.a, rtol=0, atol=1e-15)
+    assert np.allclose(np.concatenate([r.da_dq for r in small]), big.da_dq, rtol=1e-13, atol=0)
+    assert np.abs(quarter_diff(phi, big.phi)).max() < 1e-12
+    # through the model: both rays put back on the ceiling and projected from the origin pose
+    depth = 2.4
+    for phis, rays in [(phi, big), (big.phi, big)]:
+        pts = cam.ceiling_points(rays, depth)
+        q_back, th_back = cam.project(np.zeros(3), np.c_[pts, phis], depth)
+        assert np.abs(q_back - q).max() < 1e-6  # the unprojection itself (mrcal's solve)
+    q_s, th_s = cam.project(np.zeros(3), np.c_[cam.ceiling_points(big, depth), phi], depth)
+    q_b, th_b = cam.project(np.zeros(3), np.c_[cam.ceiling_points(big, depth), big.phi], depth)
+    assert np.abs(q_s - q_b).max() < 1e-9
+    assert np.abs(quarter_diff(th_s, th_b)).max() < 1e-12
+    # and both invert the image angle (two Newton steps: 1e-9 rad in the corners of this lens)
+    assert np.abs(quarter_diff(th_s, th)).max() < 1e-7
+    # the two forms directly, on random non-conformal maps
+    A = rng.normal(size=(40, 2, 2)) * 0.1 + np.eye(2)
+    t = rng.uniform(0.0, np.pi / 2, 40)
+    d = quarter_diff(camera_module._arm_angle_scalar(t, A), camera_module._arm_angle_arrays(t, A))
+    assert np.abs(d).max() < 1e-12

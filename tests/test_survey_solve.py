@@ -9,6 +9,7 @@ is compared after a least-squares rigid alignment, and its gauge is checked on t
 
 import numpy as np
 import pytest
+import scipy.sparse as sp
 from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
@@ -25,7 +26,8 @@ from ceilnav.sim.world import jittered_grid
 from survey.solve import SurveyOptions, solve_survey
 from survey.solve.align import _procrustes, _transform_xyt
 from survey.solve.ba import information_matrix
-from survey.solve.covariance import block_marginals
+from survey.solve.covariance import (block_marginals, inverse_blocks, landmark_marginals,
+                                     landmark_marginals_dense)
 from survey.solve.residuals import detection_residuals
 
 CAM = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
@@ -246,6 +248,41 @@ def test_schur_covariances_equal_the_direct_inverse():
     direct_p = block_marginals(H, free, np.arange(n))
     np.testing.assert_allclose(res.poses.cov, direct_p, rtol=1e-6, atol=1e-16)
     assert np.all(res.poses.cov[0] == 0)  # the gauge
+    # the segment-reduced Schur complement equals the former dense one, with many segments, to
+    # rounding: the scaled information's condition number is ~7e8 here, so both carry errors up to
+    # cond * eps ~ 1e-7 relative; measured 1e-10 (dense) and 1e-9 to 5e-9 (reduced) against a
+    # Cholesky inverse of the whole H (at 3,000 frames: 6e-9 dense, 3e-9 reduced)
+    npp = 3 * (n - 1)
+    dense_l, dense_p = landmark_marginals_dense(H, npp, pose_blocks=True)
+    for seg in (7, 60, None):
+        red_l, red_p = landmark_marginals(H, npp, pose_blocks=True, segment_poses=seg)
+        for red, ref in ((red_l, dense_l), (red_p, dense_p)):
+            sd = np.sqrt(np.einsum("nii->ni", ref))
+            rel = np.abs(red - ref) / (sd[:, :, None] * sd[:, None, :])
+            assert rel.max() < 1e-8
+
+
+def test_reduced_schur_with_a_height_block_equals_selected_inverse_columns():
+    rng = np.random.default_rng(3)
+    n_pose, m = 60, 8
+    A = sp.lil_matrix((3 * n_pose + 3 * m + 2,) * 2)  # poses, crosses, two heights
+    for i in range(n_pose):  # a chain of poses, each seeing 2 random crosses
+        blk = slice(3 * i, 3 * i + 6) if i < n_pose - 1 else slice(3 * i, 3 * i + 3)
+        w = 3 * (2 if i < n_pose - 1 else 1)
+        B = rng.standard_normal((w, w))
+        A[blk, blk] += B @ B.T + 3 * np.eye(w)
+        for j in rng.choice(m, 2, replace=False):
+            cols = np.r_[3 * i:3 * i + 3, 3 * n_pose + 3 * j:3 * n_pose + 3 * j + 3,
+                         [3 * n_pose + 3 * m + j % 2]]
+            C = rng.standard_normal((7, 7))
+            A[np.ix_(cols, cols)] += C @ C.T
+    H = A.tocsc()
+    blocks = np.c_[3 * np.arange(m)[:, None] + np.arange(3),
+                   np.where(np.arange(m) < 2, 3 * m + np.arange(m), -1)]
+    lc, _ = landmark_marginals(H, 3 * n_pose, map_blocks=blocks, segment_poses=5)
+    ref = inverse_blocks(H, np.where(blocks >= 0, 3 * n_pose + blocks, -1))
+    np.testing.assert_allclose(lc, ref, rtol=1e-9, atol=1e-12 * np.abs(ref).max())
+    assert np.all(lc[2:, 3, :] == 0) and np.all(lc[:2, 3, 3] > 0)
 
 
 def test_cli_writes_map_poses_and_report(tmp_path):

@@ -1,7 +1,9 @@
 """The survey's factor graph: robot poses and crosses, linked by detections, odometry and priors.
 
-Variables: robot poses ``T_world_robot[i] = (x, y, theta)`` (N, 3) and crosses
-``m[j] = (x_m, y_m, theta_m)`` (M, 3), stacked as ``[poses.ravel(), crosses.ravel()]``.
+Variables: robot poses ``T_world_robot[i] = (x, y, theta)`` (N, 3), crosses
+``m[j] = (x_m, y_m, theta_m)`` (M, 3) and, optionally, the ceiling depths ``d_j`` of the crosses
+marked ``depth_var`` (D,), stacked as ``[poses.ravel(), crosses.ravel(), depths]``. Crosses
+without a depth variable sit at ``depth[j]`` (or the calibration's h_m).
 
 Factors (all residuals whitened, so the cost is a plain sum of squares, robust where stated):
 
@@ -11,7 +13,11 @@ Factors (all residuals whitened, so the cost is a plain sum of squares, robust w
 - odometry between consecutive frames i -> i', motion ``d = relative_motion(odo_i, odo_i')``:
   ``e = [R(theta_i)^T (t_i' - t_i) - d_xy, wrap_pi(theta_i' - theta_i - d_theta)]`` whitened by
   ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.odometry.OdometryNoise.covariance``), squared loss;
-- priors on crosses (anchors, existing maps): ``S (m_j - mu)``, theta wrapped modulo pi/2.
+- priors on crosses (anchors, existing maps): ``S (m_j - mu)``, theta wrapped modulo pi/2;
+- with depth variables, a prior toward the nominal depth (the calibration's h_m):
+  ``(d_j - depth_prior[j]) / depth_prior_sigma``, with the Huber loss at ``depth_prior_k``. Tight
+  and robust: crosses on the reference ceiling hold the map's scale (the calibration's), while a
+  cross whose detections say it is elsewhere pays only a linear, bounded pull (docs/survey.md).
 
 Example:
     >>> g = Graph.empty(2, 1)
@@ -37,7 +43,10 @@ class Graph:
     odo_i, odo_j (E,); odo_delta (E, 3) motion in frame i; odo_sqrt_info (E, 3, 3).
     prior_lm (P,); prior_mean (P, 3); prior_sqrt_info (P, 3, 3).
     fixed_pose (N,) bool, fixed_lm (M,) bool: variables held at their value (the gauge).
-    depth (M,) ceiling depth of each cross above the optical centre, or None for h_m.
+    depth (M,) ceiling depth of each cross above the optical centre, or None for h_m (the
+    start value of the crosses whose depth is a variable).
+    depth_var (M,) bool or None: crosses whose depth is a variable; depth_prior (M,) the prior's
+    mean; depth_prior_sigma (m) and depth_prior_k (Huber threshold, whitened) of that prior.
     huber_k: Huber threshold on the whitened detection residual norm.
     """
 
@@ -60,6 +69,10 @@ class Graph:
     fixed_lm: np.ndarray
     depth: np.ndarray | None = None
     huber_k: float = 3.0
+    depth_var: np.ndarray | None = None
+    depth_prior: np.ndarray | None = None
+    depth_prior_sigma: float = 0.002
+    depth_prior_k: float = 2.0
 
     @classmethod
     def empty(cls, n_poses: int, n_landmarks: int) -> "Graph":
@@ -73,12 +86,29 @@ class Graph:
         return len(self.det_pose)
 
     @property
+    def n_depths(self) -> int:
+        """D: the number of depth variables."""
+        return 0 if self.depth_var is None else int(np.count_nonzero(self.depth_var))
+
+    @property
+    def depth_crosses(self) -> np.ndarray:
+        """(D,) the crosses whose depth is a variable, in parameter order."""
+        return np.zeros(0, int) if self.depth_var is None else np.flatnonzero(self.depth_var)
+
+    def depth_param(self) -> np.ndarray:
+        """(M,) index of each cross's depth in the parameter vector, -1 where it has none."""
+        out = np.full(self.n_landmarks, -1)
+        out[self.depth_crosses] = 3 * (self.n_poses + self.n_landmarks) + np.arange(self.n_depths)
+        return out
+
+    @property
     def n_params(self) -> int:
-        return 3 * (self.n_poses + self.n_landmarks)
+        return 3 * (self.n_poses + self.n_landmarks) + self.n_depths
 
     def free_params(self) -> np.ndarray:
         """Indices of the parameters that move (not fixed by the gauge)."""
-        fixed = np.r_[np.repeat(self.fixed_pose, 3), np.repeat(self.fixed_lm, 3)]
+        fixed = np.r_[np.repeat(self.fixed_pose, 3), np.repeat(self.fixed_lm, 3),
+                      np.zeros(self.n_depths, bool)]
         return np.flatnonzero(~fixed)
 
     def with_detections(self, keep) -> "Graph":

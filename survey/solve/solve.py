@@ -7,7 +7,9 @@ Steps (docs/survey.md has the maths):
    pair signatures (GlobalLocalizer) with consistency over frames.
 2. Bundle adjustment (survey.solve.ba) over every pose and cross: pixel and image-angle
    residuals through ``Camera.project``, odometry factors with the noise model's information,
-   Huber loss; gauge: the first pose (fixed at its odometry reading).
+   Huber loss; gauge: the first pose (fixed at its odometry reading). With ``solve_heights``
+   every cross's ceiling depth is a variable too, held to the calibration's h_m by a tight
+   Huber prior (the reference ceiling keeps the calibration's scale; a cross elsewhere moves).
 3. Verification (survey.solve.verify): outliers, split, merge, drop; re-solve until nothing
    changes.
 4. With anchors or an existing map: place the survey on them (survey.solve.align); anchors
@@ -15,6 +17,8 @@ Steps (docs/survey.md has the maths):
    the first pose is released and the graph re-solved and re-verified.
 5. Marginal covariances of every cross (and optionally pose) from the information matrix
    (survey.solve.covariance); existing crosses expected in view but never found are flagged.
+   A cross's height ``z`` (above the floor) goes into the map when its depth left the reference
+   ceiling (the prior's Huber threshold) and its marginal sigma is at most ``height_sigma_max``.
 
 Example:
     res = solve_survey(odo, camera, det_frame, det_uv, det_theta, options=SurveyOptions())
@@ -27,6 +31,7 @@ import time
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from scipy.stats import chi2
 
 from ceilnav import se2
 from ceilnav.angles import wrap_pi, wrap_quarter
@@ -40,6 +45,7 @@ from survey.solve.ba import information_matrix, solve_graph
 from survey.solve.covariance import landmark_marginals
 from survey.solve.frontend import FrontendOptions, associate
 from survey.solve.graph import Graph, odometry_factors
+from survey.solve.heights import find_off_reference_crosses, reassociate
 from survey.solve.verify import check_associations, compact
 
 
@@ -65,6 +71,11 @@ class SurveyOptions:
     refine_existing: bool = False  # existing crosses move (as priors with their covariance)
     pose_covariances: bool = False
     unseen_margin_px: float = 40.0  # an existing cross this far inside an image is expected
+    solve_heights: bool | None = None  # per-cross depth as a variable; None: when the calib
+    # has h_m and mount.z (so heights can be written); True: whenever it has h_m
+    height_prior_sigma: float = 0.002  # m: the prior toward h_m (about the calibration's own)
+    height_prior_k: float = 2.0  # its Huber threshold (whitened): linear beyond 4 mm
+    height_sigma_max: float = 0.005  # m: a height is written only with a marginal sigma below
     frontend: FrontendOptions = field(default_factory=FrontendOptions)
 
 
@@ -88,6 +99,9 @@ class SurveyResult:
     timings: dict = field(default_factory=dict)
     graph: Graph | None = None  # the final factor graph (variables: poses, then map[:M])
     initial: tuple | None = None  # (poses (N, 3), crosses (M, 3)): front-end start for `graph`
+    depth: np.ndarray | None = None  # (M,) solved ceiling depths above the optical centre
+    depth_sigma: np.ndarray | None = None  # (M,) their marginal sigmas (NaN: not a variable)
+    height_resolved: np.ndarray | None = None  # (M,) bool: off the reference ceiling, resolved
 
     def summary(self, worst: int = 5) -> str:
         n_used = int((self.assoc >= 0).sum())
@@ -96,6 +110,11 @@ class SurveyResult:
                  f"{self.n_loop_closures}; solve rounds: {self.rounds}, LM iterations: "
                  f"{self.iterations}",
                  f"RMS residual: {self.rms_px:.3f} px"]
+        if self.height_resolved is not None and self.height_resolved.any():
+            z = self.map.z[:len(self.height_resolved)][self.height_resolved]
+            lines.append(f"crosses off the reference ceiling: {int(self.height_resolved.sum())}"
+                         + (f" (z {np.nanmin(z):.3f} to {np.nanmax(z):.3f} m)"
+                            if np.any(np.isfinite(z)) else " (no mount.z: heights not written)"))
         ok = np.isfinite(self.landmark_rms_px)
         order = np.flatnonzero(ok)[np.argsort(-self.landmark_rms_px[ok])][:worst]
         if len(order):
@@ -146,7 +165,8 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
                    options=opt.frontend,
                    progress=(lambda m: progress("associate", m)) if progress else None)
     timings["associate"] = time.perf_counter() - t0
-    obs = planar_obs(camera, camera.unproject(uv, theta), sig, sig_t)
+    rays = camera.unproject(uv, theta)
+    obs = planar_obs(camera, rays, sig, sig_t)
 
     oi, oj, od, osq = odometry_factors(odo, opt.odometry_noise, opt.odometry_inflate)
     base = Graph.empty(n, 0)
@@ -161,20 +181,39 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
     poses = fe.poses.copy()
     t0 = time.perf_counter()
     state = dict(rounds=0, iterations=0, verification=[])
+    heights = camera.h_m is not None and (
+        opt.solve_heights if opt.solve_heights is not None else camera.mount.z is not None)
+    h_m = camera.h_m
+    dep = np.full(len(lms), np.nan if h_m is None else float(h_m))  # (M,) depth per cross
 
-    def rounds(det_lm, lms, protected, known_of, poses, prior_fn, fix_first):
-        res = None
+    def with_depths(g, dep):
+        if h_m is None:
+            return g
+        var = ~g.fixed_lm if heights else np.zeros(g.n_landmarks, bool)
+        return replace(g, depth=dep.copy(), depth_var=var if var.any() else None,
+                       depth_prior=np.full(g.n_landmarks, float(h_m)),
+                       depth_prior_sigma=opt.height_prior_sigma,
+                       depth_prior_k=opt.height_prior_k)
+
+    def solve_once(det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first):
+        det_lm, lms, protected, old = compact(det_lm, lms, protected, protected.copy())
+        known_of = known_of[old] if len(old) else known_of[:0]
+        dep = dep[old]
+        g = _graph(base, det_lm, det_frame, uv, theta, sig, sig_t, len(lms), fix_first)
+        g = with_depths(prior_fn(g, known_of), dep)
+        res = solve_graph(camera, g, poses, lms.copy(), opt.max_iterations,
+                          progress=(lambda it, c: progress("solve", 1)) if progress else None)
+        state["rounds"] += 1
+        state["iterations"] += res.iterations
+        if res.depth is not None:
+            dep = res.depth.copy()
+        return det_lm, lms, protected, known_of, dep, res, g
+
+    def rounds(det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first):
+        res, changed = None, False
         for _ in range(opt.max_rounds):
-            keep = protected.copy()
-            det_lm, lms, protected, old = compact(det_lm, lms, protected, keep)
-            known_of = known_of[old] if len(old) else known_of[:0]
-            g = _graph(base, det_lm, det_frame, uv, theta, sig, sig_t, len(lms), fix_first)
-            g = prior_fn(g, known_of)
-            lms_init = lms.copy()
-            res = solve_graph(camera, g, poses, lms_init, opt.max_iterations,
-                              progress=(lambda it, c: progress("solve", 1)) if progress else None)
-            state["rounds"] += 1
-            state["iterations"] += res.iterations
+            det_lm, lms, protected, known_of, dep, res, g = solve_once(
+                det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first)
             poses, lms = res.poses, res.landmarks
             r2 = np.full(k, np.nan)
             used = np.flatnonzero(det_lm >= 0)
@@ -186,16 +225,40 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
             stats["iterations"] = res.iterations
             state["verification"].append(stats)
             known_of = np.r_[known_of, np.full(len(lms2) - len(lms), -1)]
+            dep = np.r_[dep, np.full(len(lms2) - len(lms), np.nan if h_m is None else h_m)]
             lms, protected = lms2, protected2
             if not changed:
                 break
+        if changed:  # the last verification changed the associations: solve them once more
+            det_lm, lms, protected, known_of, dep, res, g = solve_once(
+                det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first)
+            poses, lms = res.poses, res.landmarks
         det_lm, lms, protected, old = compact(det_lm, lms, protected, protected.copy())
-        known_of = known_of[old]
-        return det_lm, lms, protected, known_of, poses, res, g
+        known_of, dep = known_of[old], dep[old]
+        return det_lm, lms, protected, known_of, dep, poses, res, g
 
     no_prior = lambda g, known_of: g
-    det_lm, lms, protected, known_of, poses, res, g = rounds(
-        det_lm, lms, protected, known_of, poses, no_prior, True)
+    det_lm, lms, protected, known_of, dep, poses, res, g = rounds(
+        det_lm, lms, protected, known_of, dep, poses, no_prior, True)
+    if heights and len(lms):
+        # crosses off the reference ceiling that the front end (at h_m) could not follow
+        m0 = len(lms)
+        gate = float(chi2.ppf(1 - opt.outlier_p, 3))
+        before = det_lm.copy()
+        det_lm = reassociate(camera, poses, det_frame, uv, theta, sig, sig_t, det_lm, lms, dep,
+                             gate)
+        det_lm, lms, dep = find_off_reference_crosses(
+            camera, poses, det_frame, rays, det_lm, lms, dep,
+            min_observations=max(opt.min_observations, 5))
+        if len(lms) > m0:  # short tracks of the new crosses join them
+            det_lm = reassociate(camera, poses, det_frame, uv, theta, sig, sig_t, det_lm, lms,
+                                 dep, gate)
+        state["height_pass_new"] = len(lms) - m0
+        if len(lms) > m0 or np.any(det_lm != before):
+            protected = np.r_[protected, np.zeros(len(lms) - m0, bool)]
+            known_of = np.r_[known_of, np.full(len(lms) - m0, -1)]
+            det_lm, lms, protected, known_of, dep, poses, res, g = rounds(
+                det_lm, lms, protected, known_of, dep, poses, no_prior, True)
     flags = {}
     known = anchors if anchors is not None else existing
     if known is not None and len(known):
@@ -210,6 +273,10 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
         fixed_known = existing is not None and not opt.refine_existing
         if fixed_known:
             lms[protected] = known.xyt[known_of[protected]]
+        if h_m is not None:  # known crosses start at (existing: keep) their own heights
+            kz = known.z[known_of[protected]]
+            if np.any(np.isfinite(kz)) and camera.mount.z is not None:
+                dep[np.flatnonzero(protected)[np.isfinite(kz)]] = kz[np.isfinite(kz)] - camera.mount.z
 
         def prior_fn(g, known_of):
             idx = np.flatnonzero(known_of >= 0)
@@ -227,15 +294,23 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
             return replace(g, prior_lm=idx, prior_mean=known.xyt[known_of[idx]],
                            prior_sqrt_info=S)
 
-        det_lm, lms, protected, known_of, poses, res, g = rounds(
-            det_lm, lms, protected, known_of, poses, prior_fn, False)
+        det_lm, lms, protected, known_of, dep, poses, res, g = rounds(
+            det_lm, lms, protected, known_of, dep, poses, prior_fn, False)
     timings["solve"] = time.perf_counter() - t0
 
+    if res.depth is not None:
+        g = replace(g, depth=res.depth.copy())  # the graph at its solution
     t0 = time.perf_counter()
-    H, free = information_matrix(camera, g, poses, lms)
+    H, free = information_matrix(camera, g, poses, lms, res.depth)
     m = len(lms)
-    lcov, pcov = _marginals(H, free, n, m, opt.pose_covariances)
+    dpar = g.depth_param()
+    lcov, pcov, zvar = _marginals(H, free, n, m, opt.pose_covariances, depth_param=dpar)
     timings["covariance"] = time.perf_counter() - t0
+    z_sigma = np.sqrt(zvar)
+    resolved = np.zeros(m, bool)
+    if g.n_depths:
+        moved = np.abs(res.depth - h_m) > opt.height_prior_k * opt.height_prior_sigma
+        resolved = moved & (z_sigma <= opt.height_sigma_max)
 
     # residual statistics
     used = np.flatnonzero(det_lm >= 0)
@@ -282,6 +357,8 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
     if existing is not None:
         zi = {lid: zz for lid, zz in zip(existing.ids, existing.z)}
         z = np.array([zi.get(lid, np.nan) for lid in ids])
+    if camera.mount.z is not None:  # heights above the floor of the crosses off the reference
+        z[:m][resolved] = res.depth[resolved] + camera.mount.z
     flagged = {lid: f for lid, f in flags.items() if "unseen" in f}
     extra = dict(existing.extra) if existing is not None else {}
     extra.pop("flags", None)
@@ -298,7 +375,8 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
                               obs.phi[used], m)
     return SurveyResult(lmap, out_poses, lcov, assoc, rms, lrms, n_obs, flags,
                         state["iterations"], res.cost, state["rounds"], fe.n_loop_closures,
-                        state["verification"], timings, g, (fe.poses, init_l))
+                        state["verification"], timings, g, (fe.poses, init_l),
+                        res.depth, z_sigma, resolved)
 
 
 def _initial_crosses(poses, frame, lm, p, phi, m) -> np.ndarray:
@@ -311,18 +389,36 @@ def _initial_crosses(poses, frame, lm, p, phi, m) -> np.ndarray:
     return np.c_[xy, wrap_quarter(np.angle(z) / 4)]
 
 
-def _marginals(H, free, n, m, pose_blocks):
-    """Cross covariances (M, 3, 3) and pose covariances (N, 3, 3) (NaN unless asked; 0 if fixed)."""
+def _marginals(H, free, n, m, pose_blocks, depth_param=None):
+    """Cross covariances (M, 3, 3) and pose covariances (N, 3, 3) (NaN unless asked; 0 if fixed).
+
+    depth_param (M,): each cross's depth parameter (Graph.depth_param(), -1: none); with it the
+    depth variances (M,) (NaN where none) are returned third.
+    """
     npp = int(np.sum(free < 3 * n))
-    lc_free, pc_free = landmark_marginals(H, npp, pose_blocks)
+    pos = np.full(int(free.max()) + 1 if len(free) else 1, -1)
+    pos[free] = np.arange(len(free)) - npp  # index among the map parameters, -1: fixed
+    cols = 3 * n + 3 * np.arange(m)[:, None] + np.arange(3)  # (M, 3)
+    cols = np.where(cols < len(pos), pos[np.minimum(cols, len(pos) - 1)], -1)
+    ok = np.all(cols >= 0, axis=1)
+    blocks = cols[ok]
+    if depth_param is not None:
+        dp = np.where(depth_param >= 0, pos[np.minimum(np.maximum(depth_param, 0), len(pos) - 1)],
+                      -1)
+        blocks = np.c_[blocks, dp[ok]]
+    lc_free, pc_free = landmark_marginals(H, npp, pose_blocks, map_blocks=blocks)
     lcov = np.zeros((m, 3, 3))
-    free_lm = np.unique((free[free >= 3 * n] - 3 * n) // 3)
-    lcov[free_lm] = lc_free
+    lcov[ok] = lc_free[:, :3, :3]
     pcov = np.full((n, 3, 3), np.nan)
     if pose_blocks:
         pcov[:] = 0.0
         pcov[np.unique(free[free < 3 * n] // 3)] = pc_free
-    return lcov, pcov
+    if depth_param is None:
+        return lcov, pcov
+    zvar = np.full(m, np.nan)
+    has = ok & (depth_param >= 0)
+    zvar[has] = lc_free[has[ok], 3, 3]
+    return lcov, pcov, zvar
 
 
 def _graph(base: Graph, det_lm, det_frame, uv, theta, sig, sig_t, m, fix_first) -> Graph:
