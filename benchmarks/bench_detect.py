@@ -12,11 +12,11 @@ frame; median time per frame (single thread, CPU time of the calling thread, so 
 processes on a shared machine weigh less; wall time is reported too), and the ratio to ArUco.
 
 Truth: "fully visible" is ``frame_truth``'s (every outline corner and edge midpoint inside the
-image and not hidden by a height step). The renderer also hides the part of a cross that
-overhangs the edge of the surface it sits on (a cross on a bulkhead whose arm sticks out past
-the bulkhead's edge), which frame_truth does not check; such crosses are counted as truth and
-as misses in ``recall``, and reported separately (``truth_overhanging_surface``, and
-``recall_on_one_surface`` without them). Baselines, timed on the same kind of frames:
+image, not hidden by a height step, and every outline corner on the ceiling surface holding the
+centre: the renderer cuts a cross that overhangs its bulkhead's edge). ``truth_overhanging_surface``
+counts fully visible crosses that overhang their surface anyway (a check: 0 since frame_truth
+tests it), ``recall_on_one_surface`` the recall without them. Baselines, timed on the same kind of
+frames:
 
 - ArUco: cv2.aruco.ArucoDetector on an image of the same size with as many 4x4 markers as the
   frame has crosses, each as large as a cross, blurred and noised the same way.

@@ -239,3 +239,17 @@ def test_bright_crosses_touching_lights_and_cables():
     r = _run(rng, cams, 10, polarity="bright", n_touching=3)
     assert r["n"] >= 40
     assert r["recall"] >= 0.9 and r["fp"] == 0 and r["rms"] < 0.05
+
+
+@pytest.mark.parametrize("length_px", [32.0, 40.0])
+def test_crosses_just_above_the_third_pass_limit(length_px):
+    """Crosses of 32 and 40 px stop after two passes (refine.MORE_PASSES_BELOW_PX = 30): still
+    accurate at noise 2 and blur 0.8 px, at several arm angles (profiles oblique to the pixels)."""
+    f = length_px * 2.5 / 0.2
+    cam = Camera.pinhole(f, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
+    errs = []
+    for seed, th in enumerate([0.0, 0.2, 0.45, 0.7, 1.1, 1.4]):
+        det, q, theta = _one_cross(cam, "dark", seed, th=th)
+        _assert_found(det, q, theta, 0.08)
+        errs.append(np.hypot(*(det.uv[0] - q)))
+    assert np.sqrt(np.mean(np.square(errs))) < 0.04

@@ -119,6 +119,26 @@ def test_bulkhead_occludes_in_the_image():
         assert img[v, u] > 150  # hidden: the bulkhead's face or wall is there
 
 
+def test_cross_overhanging_a_step_is_not_whole():
+    """A cross on a bulkhead with an arm past the bulkhead's edge is drawn cut: not fully visible."""
+    cam = Camera.pinhole(500.0, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
+    pose = np.zeros(3)
+    box = CeilingRegion(0.0, -2.0, 2.0, 2.0, 2.3)  # bulkhead; its edge x=0 faces the camera
+    # cross 0 at x=0.05: its arm along -x reaches x=-0.05, past the edge; cross 1 wholly on it
+    scene = CeilingScene(np.array([[0.05, 0.0, 0.0], [0.5, 0.0, 0.0]]), np.array([2.3, 2.3]),
+                         regions=[box], base_z=2.8)
+    ids, q, th, full = frame_truth(cam, pose, scene)
+    assert ids.tolist() == [0, 1]
+    assert full.tolist() == [False, True]
+    img = render_frame(cam, pose, scene, np.random.default_rng(0), blur_px=0, noise_sigma=0, vignetting=0)
+    # the renderer cuts it: the arm's end past the edge (x=-0.04 on the bulkhead plane) is ceiling
+    scale = 500.0 / 2.0  # pixels per metre at depth 2.3 - 0.3
+    u_tip, u_mid = 319.5 + (-0.04) * scale, 319.5 + 0.05 * scale
+    ucols = [round(u_tip), round(u_mid)]
+    vrow = int(round(q[0, 1]))
+    assert img[vrow, ucols[1]] < 60 and img[vrow, ucols[0]] > 150
+
+
 def test_deterministic_and_options():
     cam = _lens()
     rng = np.random.default_rng(4)

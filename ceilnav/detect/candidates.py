@@ -148,7 +148,8 @@ def _split(m0: np.ndarray, top: np.ndarray, x0: int, y0: int, k_min: int, a_lo, 
         if kc >= 2:
             out += _components(cv2.morphologyEx(m0, cv2.MORPH_OPEN, _rect(kc)), x0, y0, a_lo,
                                a_hi, side_lo, side_hi)
-    level = 0.5 * float(np.percentile(top[m0 > 0], 90))
+    vals = top[m0 > 0]
+    level = 0.5 * float(np.partition(vals, int(0.9 * (len(vals) - 1)))[int(0.9 * (len(vals) - 1))])
     hi = ((top > level) & (m0 > 0)).astype(np.uint8)
     out += _components(cv2.morphologyEx(hi, cv2.MORPH_OPEN, _rect(max(2, int(k_min)))), x0, y0,
                        a_lo, a_hi, side_lo, side_hi)
@@ -206,9 +207,10 @@ def _estimate(roi: np.ndarray, dt: np.ndarray, x0: int, y0: int):
     ty, tx = np.nonzero(top)
     cx, cy = tx.mean(), ty.mean()
     dx, dy = xs - cx, ys - cy
-    r2 = dx * dx + dy * dy
-    z = np.sum(r2 * np.exp(4j * np.arctan2(dy, dx)))
-    phi = (np.angle(z) / 4) % (np.pi / 2)
+    # sum of r^2 exp(4i phi) = sum (dx + i dy)^4 / r^2, in real arithmetic
+    a, b = dx * dx - dy * dy, 2 * dx * dy  # r^2 cos 2phi, r^2 sin 2phi
+    r2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    phi = (np.arctan2(np.sum(2 * a * b / r2), np.sum((a * a - b * b) / r2)) / 4) % (np.pi / 2)
     c, s = np.cos(phi), np.sin(phi)
     u, v = np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
     L = float(np.max(np.maximum(u, v))) * 2 + 1

@@ -27,8 +27,12 @@ For every candidate (centre c, arm angle phi, width W, length L, raw pixels), al
    no tip, but does not contradict.
 
 Passes: the first from the rough candidate with half the profiles, then full passes around the
-latest estimate; a candidate is final once a pass moved it by less than CONVERGED_PX or failed
-the checks after the second pass, or after ``config.iterations`` passes.
+latest estimate; a candidate is final once a pass moved it by less than CONVERGED_PX, failed the
+checks after the second pass, or is at least MORE_PASSES_BELOW_PX long after the second pass, or
+after ``config.iterations`` passes. After the first pass, estimates within half an arm width of a
+better-scored one (several candidates of one split blob) are dropped. A pass costs about the same
+whatever the number of candidates (its numpy calls dominate), so passes, not candidates, are
+what the time is made of.
 
 A candidate is a cross when: enough side profiles give inlier edges, the fit residual is small, the
 two bars are perpendicular and equally wide, at least 3 tips agree on the length (or 2, the other
@@ -79,12 +83,16 @@ def _sample(img: np.ndarray, pts: np.ndarray) -> np.ndarray:
     shp = pts.shape[:-1]
     p = pts.reshape(-1, 2).astype(np.float32)
     n = len(p)
-    cols = 4096
-    rows = max(1, -(-n // cols))
-    buf = np.full((rows * cols, 2), -10.0, np.float32)
-    buf[:n] = np.nan_to_num(p, nan=-10.0)
-    buf = buf.reshape(rows, cols, 2)
-    out = cv2.remap(img, buf[..., 0], buf[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    cols = 4096  # a remap map is at most 32767 wide: one interleaved (rows, cols, 2) map
+    rows = -(-n // cols)
+    if rows > 1 or n == 0:
+        buf = np.full((max(rows, 1) * cols, 2), -10.0, np.float32)
+        buf[:n] = p
+        p = buf
+    if np.isnan(p).any():  # a degenerate candidate: sample far outside (BORDER_REPLICATE)
+        p = np.where(np.isnan(p), np.float32(-10.0), p)
+    out = cv2.remap(img, p.reshape(max(rows, 1) if rows > 1 else 1, -1, 2), None, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
     return out.reshape(-1)[:n].reshape(shp).astype(np.float32)
 
 
@@ -110,6 +118,11 @@ def _nanmedian_rows(x: np.ndarray) -> np.ndarray:
     return np.where(cnt > 0, med, np.nan)
 
 
+def _finite(x: np.ndarray, fill: float) -> np.ndarray:
+    """x with non-finite entries replaced by fill."""
+    return np.where(np.isfinite(x), x, fill)
+
+
 def _in_image(pts, shape, margin=0.0):
     h, w = shape
     return ((pts[..., 0] >= margin) & (pts[..., 0] <= w - 1 - margin)
@@ -133,8 +146,8 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore", RuntimeWarning)
             # the first pass from the rough candidate only has to get close: half the profiles
-            res = _pass(img, sign, c, phi, W, L, max(4, T // 2) if it == 0 < n_it - 1 else T,
-                        config, space)
+            first = it == 0 < n_it - 1
+            res = _pass(img, sign, c, phi, W, L, max(4, T // 2) if first else T, config, space)
         # a candidate is done after the last pass, or once a pass moved it by less than
         # CONVERGED_PX (another pass would sample the same profiles); hopeless ones are dropped
         hopeless = (res.score < 0.4 * config.min_edge_fraction) | ~np.isfinite(res.uv).all(1)
@@ -142,10 +155,13 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
             done = np.ones(len(c), bool)
         elif it == 0:
             done = np.zeros(len(c), bool)
-        else:  # converged, or failing the checks after a second pass: final
-            done = (np.hypot(*(res.uv - c).T) < CONVERGED_PX) | ~res.ok
+        else:  # converged, large, or failing the checks after a second pass: final
+            done = ((np.hypot(*(res.uv - c).T) < CONVERGED_PX) | ~res.ok
+                    | (res.length >= MORE_PASSES_BELOW_PX))
         parts.append(_take(res, done & ~hopeless if it < n_it - 1 else done))
         go = ~done & ~hopeless
+        if it == 0:  # several candidates of one cross (a split blob) go on as one
+            go &= ~_duplicates(res.uv, res.score, res.width, go)
         if not go.any():
             break
         c, phi = res.uv[go], res.theta[go]
@@ -155,8 +171,27 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
     return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
 
 
+# (2 bars, 2 lines, 2 halves): the arm and side of each half of each side line of a bar
+_BAR_ARM = np.array([[[0, 2], [0, 2]], [[1, 3], [1, 3]]])
+_BAR_SIDE = np.array([[[0, 1], [1, 0]], [[0, 1], [1, 0]]])
+
 _FIELDS = ("uv", "theta", "sigma_px", "score", "width", "length", "ok")
 CONVERGED_PX = 0.05
+SAMPLE_STEP_PX = 0.4
+# after the second pass only crosses shorter than this go on (the profiles of a small cross are
+# few pixels long, so they depend more on where they are placed; larger ones moved < 0.02 px by a
+# third pass on the benchmark's frames)
+MORE_PASSES_BELOW_PX = 30.0
+
+
+def _duplicates(uv: np.ndarray, score: np.ndarray, width: np.ndarray, live: np.ndarray):
+    """(K,) True for live estimates within half an arm width of a live one with a higher score."""
+    d = np.hypot(*(uv[:, None] - uv[None]).transpose(2, 0, 1))  # (K, K)
+    order = np.lexsort((np.arange(len(uv)), -score))  # best first, ties by index
+    rank = np.empty(len(uv), int)
+    rank[order] = np.arange(len(uv))
+    near = (d <= 0.5 * np.fmax(width[:, None], width[None])) & live[None] & live[:, None]
+    return (near & (rank[None] < rank[:, None])).any(1)
 
 
 def _take(r: Refined, k: np.ndarray) -> Refined:
@@ -174,7 +209,7 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     t0, t1 = W / 2 + m, np.maximum(L / 2 - m, W / 2 + m + 1.0)
     t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0, 1, T)[None]  # (K, T)
     s_len = 0.9 * W + 2.5  # from 0.5 px outside the midline to 0.4 W + 2 px outside the edge
-    S = min(int(np.ceil(s_len.max() / 0.4)) + 1, 25)  # samples every <= 0.4 px, or 24 steps
+    S = min(int(np.ceil(s_len.max() / SAMPLE_STEP_PX)) + 1, 25)  # samples every <= step, or 24 steps
     u = np.linspace(0, 1, S)
     s = (-0.5 * W + 0.5)[:, None] + s_len[:, None] * u[None]  # (K, S) offset from expected edge
     # points (K, 4 arms, 2 sides, T, S, 2)
@@ -200,22 +235,18 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     E = base + s_edge[..., None] * out_dir[:, :, :, None, :]  # (K, 4, 2, T, 2) raw edge points
     X = space.to_fit(E.reshape(-1, 2)).reshape(E.shape)
     # group into bars b (arms b, b+2) and lines + / -
-    G = np.empty((K, 2, 2, 2 * T, 2))
-    V = np.empty((K, 2, 2, 2 * T), bool)
-    for b in range(2):
-        G[:, b, 0] = np.concatenate([X[:, b, 0], X[:, b + 2, 1]], 1)
-        G[:, b, 1] = np.concatenate([X[:, b, 1], X[:, b + 2, 0]], 1)
-        V[:, b, 0] = np.concatenate([valid[:, b, 0], valid[:, b + 2, 1]], 1)
-        V[:, b, 1] = np.concatenate([valid[:, b, 1], valid[:, b + 2, 0]], 1)
-    G = np.where(V[..., None], G, 0.0)
+    # bar b, line + : arm b side +, arm b+2 side - ; line - : arm b side -, arm b+2 side +
+    V = valid[:, _BAR_ARM, _BAR_SIDE].reshape(K, 2, 2, 2 * T)
+    G = np.where(V[..., None], X[:, _BAR_ARM, _BAR_SIDE].reshape(K, 2, 2, 2 * T, 2), 0.0)
     w = V.astype(float)
     for it in range(3):
         cnt = w.sum(-1)  # (K, 2, 2)
-        mean = (w[..., None] * G).sum(-2) / np.maximum(cnt, 1)[..., None]  # (K, 2, 2, 2)
-        dG = (G - mean[..., None, :]) * np.sqrt(w)[..., None]
-        C = np.einsum("kbliu,kbliv->kbuv", dG, dG)  # (K, 2, 2, 2)
-        _, vec = np.linalg.eigh(C + 1e-12 * np.eye(2))
-        n = vec[..., :, 0]  # (K, 2, 2) unit normal per bar
+        mean = np.einsum("kbli,kbliu->kblu", w, G) / np.maximum(cnt, 1)[..., None]  # (K, 2, 2, 2)
+        dG = G - mean[..., None, :]
+        C = np.einsum("kbli,kbliu,kbliv->kbuv", w, dG, dG)  # (K, 2, 2, 2) pooled scatter
+        # unit normal per bar: the scatter's minor axis, closed form for a symmetric 2x2
+        ang_major = 0.5 * np.arctan2(2 * C[..., 0, 1], C[..., 0, 0] - C[..., 1, 1])  # (K, 2)
+        n = np.stack([-np.sin(ang_major), np.cos(ang_major)], -1)  # (K, 2, 2)
         off = np.einsum("kbu,kblu->kbl", n, mean)  # (K, 2, 2) line offsets
         flip = off[..., 0] < off[..., 1]
         n = np.where(flip[..., None], -n, n)
@@ -230,10 +261,10 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
         with np.errstate(all="ignore"):
             mad = 1.4826 * _nanmedian_rows(ra.reshape(K, -1))
             mad_bar = 1.4826 * _nanmedian_rows(ra.reshape(K * 2, -1)).reshape(K, 2)
-        thr = np.maximum(3 * np.nan_to_num(mad, nan=1.0), 0.15)[:, None] * np.ones((1, 2))
+        thr = np.repeat(np.maximum(3 * _finite(mad, 1.0), 0.15)[:, None], 2, 1)
         kept = (V & (np.abs(r) < thr[:, :, None, None])).sum((2, 3))
         weak = kept < 0.25 * np.maximum(V.sum((2, 3)), 1)
-        thr = np.where(weak, np.maximum(3 * np.nan_to_num(mad_bar, nan=1.0), 0.15), thr)
+        thr = np.where(weak, np.maximum(3 * _finite(mad_bar, 1.0), 0.15), thr)
         w = (V & (np.abs(r) < thr[:, :, None, None])).astype(float)
     cnt = w.sum(-1)  # (K, 2, 2)
     mid = off.mean(-1)  # (K, 2)
@@ -268,9 +299,9 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     ang2 = theta[:, None] + QUARTER * np.arange(4)[None]
     D2 = np.stack([np.cos(ang2), np.sin(ang2)], -1)
     r_max = np.minimum(0.6 * config.arm_length_px[1], 0.6 * width / config.width_ratio[0])
-    width = np.nan_to_num(width, nan=0.0, posinf=0.0, neginf=0.0)
+    width = _finite(width, 0.0)
     r_min = 0.5 * width + 1.0
-    r_max = np.nan_to_num(np.maximum(r_max, r_min + 1.0), nan=2.0)
+    r_max = _finite(np.maximum(r_max, r_min + 1.0), 2.0)
     R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 64)  # tips: to about a pixel
     rr = r_min[:, None] + (r_max - r_min)[:, None] * np.linspace(0, 1, R)[None]  # (K, R)
     tp = uv[:, None, None, :] + rr[:, None, :, None] * D2[:, :, None, :]  # (K, 4, R, 2)
@@ -279,7 +310,7 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     vout = np.where(valid, outer, np.nan).reshape(K, -1)
     with np.errstate(all="ignore"):
         lin, lout = _nanmedian_rows(vin), _nanmedian_rows(vout)
-    thr_t = np.nan_to_num(0.5 * (lin + lout), nan=1e9)
+    thr_t = _finite(0.5 * (lin + lout), 1e9)
     ti, tfound = _first_crossing(ft, np.broadcast_to(thr_t[:, None], (K, 4)))
     half = r_min[:, None] + ti * ((r_max - r_min) / (R - 1))[:, None]
     tip_raw = uv[:, None, :] + half[..., None] * D2  # (K, 4, 2)
@@ -287,14 +318,14 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     # half-lengths compared in fit space, where the four arms are equal whatever the lens
     half_fit = np.linalg.norm(space.to_fit(tip_raw.reshape(-1, 2)).reshape(K, 4, 2) - xc[:, None], axis=-1)
     half_px = half_fit * scale[:, None]
-    hmed = np.nan_to_num(_nanmedian_rows(np.where(tfound, half_px, np.nan)), nan=0.0)
+    hmed = _finite(_nanmedian_rows(np.where(tfound, half_px, np.nan)), 0.0)
     agree = tfound & (np.abs(half_px - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
     # an arm that runs into something at least as bright as the marker (a bright cross on a
     # brighter light panel) has no tip: it never falls below the threshold out to r_max, inside
     # the image (so an arm cut by the border is not one)
     cont = ~(ft < thr_t[:, None, None]).any(-1) & _in_image(tp[:, :, -1], img.shape)
     length = 2 * hmed
-    hmed_raw = np.nan_to_num(_nanmedian_rows(np.where(tfound, half, np.nan)), nan=0.0)
+    hmed_raw = _finite(_nanmedian_rows(np.where(tfound, half, np.nan)), 0.0)
     # checks
     frac = w.sum((1, 2, 3)) / (8 * T)
     ok = (frac >= config.min_edge_fraction) & (cnt.min((1, 2)) >= 3)

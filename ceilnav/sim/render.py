@@ -470,8 +470,9 @@ def frame_truth(camera: Camera, T_world_robot, scene: CeilingScene, margin_px: f
 
     Returns ids (K,) of crosses whose centre projects inside the image (in front of the camera),
     q_px (K, 2) raw pixels, theta_i (K,) image angle (Camera.project's, in [0, pi/2)) and
-    fully_visible (K,): every outline corner and edge midpoint is inside the image by margin_px
-    and no height step hides any of them.
+    fully_visible (K,): every outline corner and edge midpoint is inside the image by margin_px,
+    no height step hides any of them, and every outline corner lies on the ceiling surface that
+    holds the centre (``scene.surface_of``; the renderer cuts a cross at its surface's edge).
     """
     T_world_robot = np.asarray(T_world_robot, float).reshape(3)
     n = len(scene.crosses)
@@ -499,5 +500,9 @@ def frame_truth(camera: Camera, T_world_robot, scene: CeilingScene, margin_px: f
     inside = camera.in_image(q_pts, margin_px).reshape(K, M)
     occ = _occluded(camera, T_world_robot, scene,
                     np.c_[pts.reshape(-1, 2), np.repeat(scene.z[ids], M)]).reshape(K, M)
-    full = inside.all(1) & ~occ.any(1)
+    # the renderer draws a cross only on the surface holding its centre: a cross overhanging
+    # that surface's edge (an arm past a bulkhead's edge) is drawn cut, so it is not whole
+    surf = scene.surface_of(outline.reshape(-1, 2)).reshape(K, -1)
+    same = (surf == scene.surface_of(scene.crosses[ids, :2])[:, None]).all(1)
+    full = inside.all(1) & ~occ.any(1) & same
     return ids, q[ids], th[ids], full
