@@ -1,6 +1,7 @@
 """Benchmark: global localization against growing maps, and the tracking step.
 
-Run: uv run python benchmarks/bench_localize.py [--quick] [--tracking-only] [--json out.json]
+Run: uv run python benchmarks/bench_localize.py [--quick] [--tracking-only] [--warm-up]
+         [--json out.json]
 
 Global localization: kidnapped-robot queries with 3 detections against random maps of 100 to
 100,000 crosses (density 0.8 per square metre). "correct" counts answers with status ok whose
@@ -13,6 +14,11 @@ frame along a drive, after the first frame. Baselines measured in the same run:
   arm-angle inversion), the floor below which no step can go; and one plain numpy EKF update
   with the same 5 detections (np.linalg on the 3x3 blocks, einsum sums), the form the step
   replaced.
+The tracking step's per-detection loops are compiled (ceilnav._kernels, numba). ``--warm-up``
+also times, in fresh processes, the import of the localizer, the construction of the first
+Localizer (numba's import and the kernels' compilation or loading from the cache) and its first
+step: once with an empty kernel cache (NUMBA_CACHE_DIR set to a new folder) and twice with it
+filled.
 Single-threaded BLAS for stable timings.
 """
 
@@ -21,6 +27,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
+import sys
+import tempfile
 import time
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -153,11 +162,49 @@ def numpy_ekf_update(pose, rng, k: int = 5) -> float:
     return time.perf_counter() - t0
 
 
+_WARM_UP_CHILD = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from ceilnav.camera import Camera, Mount
+from ceilnav.localizer import Localizer
+t1 = time.perf_counter()
+cam = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
+             (640, 480), mount=Mount(0.1, 0.0, 0.3), h_m=2.5)
+xyt = np.array([[0.0, 0.0, 0.1], [0.8, 0.3, 0.5], [-0.5, 0.6, 1.2]])
+loc = Localizer(xyt, cam)
+t2 = time.perf_counter()
+q, th = cam.project(np.zeros(3), xyt)
+loc.reset(np.zeros(3), np.eye(3) * 1e-4)
+loc.step(0.0, None, q, th)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def bench_warm_up() -> list:
+    """Seconds (import, first Localizer, first step) in fresh processes: empty cache, then warm."""
+    rows = []
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        for label in ("empty cache", "warm cache", "warm cache"):
+            t0 = time.perf_counter()
+            out = subprocess.run([sys.executable, "-c", _WARM_UP_CHILD], env=env, check=True,
+                                 capture_output=True, text=True).stdout
+            total = time.perf_counter() - t0
+            imp, first, step = map(float, out.split())
+            rows.append(dict(cache=label, import_s=imp, first_localizer_s=first,
+                             first_step_s=step, process_s=total))
+    return rows
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer queries and sizes")
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--tracking-only", action="store_true", help="skip global localization")
+    ap.add_argument("--warm-up", action="store_true",
+                    help="also time the kernels' warm-up in fresh processes")
     args = ap.parse_args()
     rng = np.random.default_rng(0)
     sizes = [100, 1000, 10000] if args.quick else [100, 1000, 10000, 100000]
@@ -178,9 +225,14 @@ def main():
           f"{tr['numpy_ekf_update_median_us']:.0f} us (step / numpy update = "
           f"{tr['ratio_to_numpy_ekf_update']:.2f}); max error {tr['max_err_mm']:.2f} mm over "
           f"{tr['frames']} frames")
+    w = bench_warm_up() if args.warm_up else []
+    for r in w:
+        print(f"fresh process, {r['cache']}: import {r['import_s']:.2f} s, first Localizer "
+              f"{r['first_localizer_s']:.2f} s, first step {1e3 * r['first_step_s']:.1f} ms, "
+              f"whole process {r['process_s']:.2f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(global_localization=g, tracking=tr), f, indent=2)
+            json.dump(dict(global_localization=g, tracking=tr, warm_up=w), f, indent=2)
 
 
 if __name__ == "__main__":

@@ -53,12 +53,13 @@ slow robot sees each cross from almost the same place frame after frame, so the 
 correlated in time and do not average out as independent noise would. With the floor at 0.08 px
 the NEES on the simulated calibration bay averages 3.2 (0.02 px: 31; 0.05 px: 7.1).
 
-Cost: a tracking frame has a handful of detections, so the per-detection 3x3 algebra (gating,
-the stacked update, the inverses) is written out in Python floats, what does not depend on the
-pose is computed once per frame (``_frame``), and each hypothesis caches the map crosses around
-it for the nearest-cross search (``_nearest``, exact: it falls back to the k-d tree when a
-distance bound cannot prove the answer). tests/test_localizer_fast.py checks these against the
-plain numpy forms; docs/performance.md has the timings.
+Cost: a tracking frame has a handful of detections, so the per-detection 3x3 algebra (the
+frame's observations, gating, the stacked update, its likelihood) runs as compiled loops
+(ceilnav._kernels, numba), what does not depend on the pose is computed once per frame
+(``_frame``), and each hypothesis caches the map crosses around it for the nearest-cross search
+(``_nearest``, exact: it falls back to the k-d tree when a distance bound cannot prove the
+answer). tests/test_localizer_fast.py checks these against the plain numpy forms;
+docs/performance.md has the timings.
 
 The reported covariance adds what filtering cannot average away: the pose error that the map's
 own errors cause in a single frame (a cross is wrong by the same amount every time it is seen)
@@ -67,6 +68,7 @@ and, given ``mount_cov``, the calibration's mount uncertainty.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 
@@ -74,7 +76,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from ceilnav.angles import QUARTER as _QUARTER, wrap_pi
+from ceilnav.angles import wrap_pi
 from ceilnav.camera import Camera
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
@@ -158,7 +160,7 @@ class Localizer:
 
     def __init__(self, map_xyt, camera: Camera, map_z=None, map_cov=None,
                  config: LocalizerConfig = LocalizerConfig(), mount_cov=None):
-        self.xyt = np.asarray(map_xyt, float)
+        self.xyt = np.ascontiguousarray(map_xyt, float)
         self.camera, self.config = camera, config
         m = len(self.xyt)
         self.global_localizer = GlobalLocalizer(self.xyt, camera, map_z, config.global_config)
@@ -190,7 +192,11 @@ class Localizer:
                                + [config.no_odometry_sigma_turn ** 2])
         self._mount_xy = np.array([camera.mount.x, camera.mount.y])
         self._near_radius = 2.0 * self._reach  # candidate crosses cached around a track (_nearest)
-        self._xyt_list = self.xyt.tolist()  # the map as Python floats, for the per-detection maths
+        _compiled()  # numba's kernels, compiled or loaded now rather than in the first frame
+        # the kernels' arguments, typed once
+        self._var_phi = float(config.sigma_theta) ** 2
+        self._iterations = int(config.iterations)
+        self._relinearise_tol = float(config.relinearise_tol)
 
     def reset(self, pose=None, cov=None):
         """Forget everything; optionally start from a prior pose (3,) with covariance (3, 3)."""
@@ -272,37 +278,22 @@ class Localizer:
 
         The maths of ``ceilnav.observations.planar_obs``: at depth h the centre is at
         ``p = mount_xy + h a`` with covariance ``cov_p = h^2 sigma_px^2 (da/dq)(da/dq)^T``; the
-        arm angle's variance is ``sigma_theta^2``. Computed once per frame for all hypotheses:
-        per level the points p (K, 2) (for the nearest-cross search) and per detection the
-        residual covariance R = blockdiag(cov_p, sigma_theta^2) and, without map covariances (R
-        then the same for every hypothesis), its inverse W, both as the six entries
-        (00, 01, 02, 11, 12, 22) of a symmetric 3x3 matrix, and det R.
+        arm angle's variance is ``sigma_theta^2``. Computed once per frame for all hypotheses
+        (``ceilnav._kernels.frame_observations``): per level the points p (K, 2) (for the
+        nearest-cross search) and per detection the residual covariance R = blockdiag(cov_p,
+        sigma_theta^2), its inverse W (used without map covariances: R is then the same for
+        every hypothesis), both as the six entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3
+        matrix, and det R.
         """
-        cfg = self.config
         k = len(rays)
         if np.ndim(sig):
-            s2 = (np.asarray(sig, float) ** 2).tolist()
+            s2 = np.ascontiguousarray(np.asarray(sig, float) ** 2).reshape(k)
         else:
-            s2 = [float(sig) ** 2] * k
-        var_phi = cfg.sigma_theta ** 2
-        C = [(s * (d00 * d00 + d01 * d01), s * (d00 * d10 + d01 * d11), s * (d10 * d10 + d11 * d11))
-             for ((d00, d01), (d10, d11)), s in zip(rays.da_dq.tolist(), s2)]  # per m^2 of depth
-        levels = []
-        for h in self.level_depth.tolist():
-            p = self._mount_xy + h * rays.a
-            h2 = h * h
-            dets = []
-            p_max2 = 0.0
-            for (p0, p1), (c00, c01, c11) in zip(p.tolist(), C):
-                p_max2 = max(p_max2, p0 * p0 + p1 * p1)
-                r00, r01, r11 = h2 * c00, h2 * c01, h2 * c11
-                det2 = r00 * r11 - r01 * r01
-                R = (r00, r01, 0.0, r11, 0.0, var_phi)
-                W = None if self._has_map_cov else \
-                    (r11 / det2, -r01 / det2, 0.0, r00 / det2, 0.0, 1.0 / var_phi)
-                dets.append((p0, p1, R, W, det2 * var_phi))
-            levels.append(_Level(p, math.sqrt(p_max2), dets))
-        return _Frame(rays.phi.tolist(), levels)
+            s2 = np.full(k, float(sig) ** 2)
+        p, p_max, R, W, det_R = _compiled().frame_observations(
+            rays.a, rays.da_dq, s2, self.level_depth, self._mount_xy[0], self._mount_xy[1],
+            self._var_phi)
+        return _Frame(np.ascontiguousarray(rays.phi, float), p, p_max, R, W, det_R)
 
     def _update_all(self, frame) -> int:
         """Update every track; returns the number of detections the best track matched."""
@@ -325,8 +316,10 @@ class Localizer:
         q, _ = self.camera.project(pose[None], self.xyt[near], self.depth[near])
         return near[self.camera.in_image(q, self.config.expected_margin_px)]
 
-    def _nearest(self, tr: Track, lv: int, level, rot_t, xy) -> list:
-        """Index of the nearest map cross on level lv of each detection, at the track's pose.
+    def _nearest(self, tr: Track, lv: int, p, p_max: float, rot_t, xy) -> np.ndarray:
+        """Index (K,) of the nearest map cross on level lv of each detection, at the track's pose.
+
+        p (K, 2): the detections' robot-frame points on that level, p_max their largest norm.
 
         The world points are ``R(theta) p + xy`` (rows ``p @ rot_t + xy``). The answer is the
         level's k-d tree's, found among the crosses cached within ``radius`` of a centre near the
@@ -347,155 +340,78 @@ class Localizer:
         if cache is None:
             cache = tr.near[lv] = _NearCache(self, lv, xy, radius)
             ox = oy = off2 = 0.0
-        w = level.p @ rot_t + (ox, oy)  # (K, 2) world points relative to the cache centre
+        w = p @ rot_t + (ox, oy)  # (K, 2) world points relative to the cache centre
         if len(cache.idx):
             score = w @ cache.m2_t + cache.mm  # |w - m|^2 - |w|^2, (K, C)
             jj = score.argmin(1)
             s_min = score.min(1)
             s_max = float(s_min.max())
-            e_max = level.p_max + math.sqrt(off2)
+            e_max = p_max + math.sqrt(off2)
             bound = radius - 1e-9  # the rounding of the distances
             if e_max < bound and s_max <= (bound - e_max) ** 2 - e_max * e_max:
-                return cache.idx[jj].tolist()
+                return cache.idx[jj]
             ww = np.einsum("ij,ij->i", w, w)
             d2 = s_min + ww
             if all(math.sqrt(max(a, 0.0)) + math.sqrt(b) <= bound
                    for a, b in zip(d2.tolist(), ww.tolist())):
-                return cache.idx[jj].tolist()
+                return cache.idx[jj]
             del tr.near[lv]
         _, j = self.level_trees[lv].query(w + cache.centre_xy)
-        return self.level_members[lv][j].tolist()
+        return self.level_members[lv][j]
 
-    def _associate(self, tr: Track, frame):
-        """Nearest-cross association at the predicted pose, gated by the innovation.
-
-        Returns assign, per detection (K,) the map cross or -1, and per detection the linearisation
-        at the predicted pose (see ``_linearise``) with its R, W, det R, the ceiling point p at the
-        depth of its cross and its arm angle.
-
-        The innovation covariance ``S = J P J^T + R`` and ``m2 = r^T S^-1 r`` are written out for
-        the 3x3 blocks (Python floats: with a handful of detections, cheaper than numpy calls).
-        """
-        pose = tr.pose
-        x, y, th = pose.tolist()
+    def _candidates(self, tr: Track, frame) -> np.ndarray:
+        """(L, K) the nearest map cross of each detection on each level, at the track's pose."""
+        x, y, th = tr.pose.tolist()
         c, s = math.cos(th), math.sin(th)
-        (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = tr.cov.tolist()
         rot_t = np.array([[c, s], [-s, c]])  # rows p -> R(theta) p
-        k = len(frame.phi)
-        xyt = self._xyt_list
-        best = [None] * k
-        for lv, level in enumerate(frame.levels):
-            j = self._nearest(tr, lv, level, rot_t, (x, y))
-            map_cov = self.map_cov[j].tolist() if self._has_map_cov else None
-            for n in range(k):
-                p0, p1, R, W, det_R = level.dets[n]
-                phi = frame.phi[n]
-                m = xyt[j[n]]
-                # the planar cross factor at the pose (as _linearise)
-                dx, dy = m[0] - x, m[1] - y
-                hx, hy = c * dx + s * dy, -s * dx + c * dy
-                e0, e1 = hx - p0, hy - p1
-                e2 = (m[2] - th - phi + _QUARTER / 2) % _QUARTER - _QUARTER / 2
-                if map_cov is not None:  # R + J_m M J_m^T, J_m = blockdiag(R(theta)^T, 1)
-                    R = _add_rotated(R, map_cov[n], c, s)
-                    W, det_R = _inv_sym3(R)
-                r00, r01, r02, r11, r12, r22 = R
-                # J P with J = [[-c, -s, hy], [s, -c, -hx], [0, 0, -1]]
-                a0, a1, a2 = -c * p00 - s * p10 + hy * p20, -c * p01 - s * p11 + hy * p21, \
-                    -c * p02 - s * p12 + hy * p22
-                b0, b1, b2 = s * p00 - c * p10 - hx * p20, s * p01 - c * p11 - hx * p21, \
-                    s * p02 - c * p12 - hx * p22
-                # S = J P J^T + R (six entries), then r^T S^-1 r by the adjugate
-                q00, q01, q02 = -c * a0 - s * a1 + hy * a2 + r00, s * a0 - c * a1 - hx * a2 + r01, \
-                    r02 - a2
-                q11, q12, q22 = s * b0 - c * b1 - hx * b2 + r11, r12 - b2, p22 + r22
-                k00, k01, k02 = q11 * q22 - q12 * q12, q12 * q02 - q01 * q22, q01 * q12 - q11 * q02
-                m2 = (k00 * e0 * e0 + (q00 * q22 - q02 * q02) * e1 * e1
-                      + (q00 * q11 - q01 * q01) * e2 * e2
-                      + 2.0 * (k01 * e0 * e1 + k02 * e0 * e2 + (q02 * q01 - q00 * q12) * e1 * e2)) \
-                    / (q00 * k00 + q01 * k01 + q02 * k02)
-                lin = (e0, e1, e2, hx, hy)
-                if best[n] is None or m2 < best[n][0]:
-                    best[n] = (m2, j[n], lin, R, W, det_R, p0, p1, phi)
-        assign = [b[1] if b[0] < self.gate else -1 for b in best]
-        matched = [a for a in assign if a >= 0]
-        if len(set(matched)) < len(matched):  # one detection per cross: the best fitting
-            taken = set()
-            for n in sorted(range(k), key=lambda i: best[i][0]):
-                if assign[n] in taken:
-                    assign[n] = -1
-                elif assign[n] >= 0:
-                    taken.add(assign[n])
-        return assign, best
+        p_max = frame.p_max.tolist()
+        if not len(frame.phi):
+            return np.zeros((len(p_max), 0), np.int64)
+        if len(p_max) == 1:
+            return self._nearest(tr, 0, frame.p[0], p_max[0], rot_t, (x, y))[None]
+        return np.stack([self._nearest(tr, lv, frame.p[lv], p_max[lv], rot_t, (x, y))
+                         for lv in range(len(p_max))])
 
     def _update(self, tr: Track, frame):
-        """Iterated EKF update of one track; returns (matched, detections, matched crosses).
+        """Associate and update one track; returns (matched, detections, matched crosses).
 
-        All matched detections form one stacked measurement (3K rows), accumulated block by
-        block: ``H = P0^-1 + sum J^T W J``, ``step = H^-1 (sum J^T W r)``, ``P = H^-1``, the 3x3
-        algebra written out (``_adjugate3``).
+        Association (``ceilnav._kernels.associate``): each detection goes to the nearest map
+        cross on each level (``_candidates``) and keeps the level with the smallest innovation
+        ``m2 = r^T S^-1 r``, ``S = J P J^T + R``; it is accepted when m2 passes the gate, one
+        detection per cross (the best fitting). Update (``ceilnav._kernels.ekf_update``): all
+        matched detections form one stacked measurement (3K rows), accumulated block by block:
+        ``H = P0^-1 + sum J^T W J``, ``step = H^-1 (sum J^T W r)``, ``P = H^-1``, iterated while
+        the step's linearisation error is above ``relinearise_tol`` of the posterior position
+        sigma; with rivals, the innovation log-likelihood ``N(r; 0, J P0 J^T + R)`` by the matrix
+        inversion and determinant lemmas.
         """
         cfg = self.config
-        assign, best = self._associate(tr, frame)
-        k = len(assign)
-        rows = [n for n in range(k) if assign[n] >= 0]
-        n_unmatched = k - len(rows)
+        rivals = len(self.tracks) > 1  # weights only matter between rivals
+        assign, used, pose, cov, log_l, lin, th_lin, W, ok = _compiled().track_update(
+            tr.pose, tr.cov, frame.p, frame.R, frame.W, frame.det_R, frame.phi,
+            self._candidates(tr, frame), self.xyt, self.map_cov, self._has_map_cov, self.gate,
+            self._iterations, self._relinearise_tol, rivals)
+        k, n = len(assign), len(used)
+        n_unmatched = k - n
         tr.log_w -= self._unmatched_penalty * n_unmatched
-        confirming = len(rows) >= cfg.confirm_matches
+        confirming = n >= cfg.confirm_matches
         tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 and not confirming else 0
         tr.confirmed = tr.confirmed or confirming
-        if not rows:
-            return 0, k, np.zeros(0, int)
-        used = [best[n] for n in rows]
-        j = [b[1] for b in used]
-        P0 = tr.cov.tolist()
-        P0_inv, det_P0 = _adjugate3(P0)
-        P0_inv = [[v / det_P0 for v in row] for row in P0_inv]
-        x0, y0, th0 = prior = tr.pose.tolist()
-        c, s = math.cos(th0), math.sin(th0)
-        H, g, rWr = _normal_equations(P0_inv, c, s, [(b[2], b[4]) for b in used])
-        H_inv = _inv3_list(H)
-        step = _matvec(H_inv, g)
-        if len(self.tracks) > 1:  # weights only matter between rivals
-            # innovation log-likelihood N(r; 0, J P0 J^T + R), by the matrix inversion and
-            # determinant lemmas, all in 3x3 blocks
-            maha = rWr - (g[0] * step[0] + g[1] * step[1] + g[2] * step[2])
-            logdet = sum(math.log(b[5]) for b in used) + math.log(_adjugate3(H)[1]) \
-                + math.log(det_P0)
-            tr.log_w += -0.5 * (maha + logdet)
-        x = [prior[0] - step[0], prior[1] - step[1], prior[2] - step[2]]
-        lins = None
-        h_max = None
-        for _ in range(cfg.iterations - 1):
-            # h = R(th)^T (m - xy) is linear in xy and in the angle residual; its second-order
-            # terms in a step (dxy, dth) are at most |dth| (|dxy| + |h| |dth| / 2): when that is
-            # below relinearise_tol of the posterior position sigma, another iteration would
-            # move the pose by less than that
-            if h_max is None:
-                h_max = math.sqrt(max(b[2][3] * b[2][3] + b[2][4] * b[2][4] for b in used))
-            dth = abs(step[2])
-            eps = dth * (math.hypot(step[0], step[1]) + 0.5 * h_max * dth)
-            if eps * eps < cfg.relinearise_tol ** 2 * min(H_inv[0][0], H_inv[1][1]):
-                break
-            c, s = math.cos(x[2]), math.sin(x[2])
-            lins = [(_linearise(x[0], x[1], x[2], c, s, self._xyt_list[b[1]], b[6], b[7], b[8]),
-                     b[4]) for b in used]
-            H, g, _ = _normal_equations(P0_inv, c, s, lins)
-            dx0 = [x[0] - x0, x[1] - y0, _wrap(x[2] - th0)]
-            H_inv = _inv3_list(H)
-            prior_pull = _matvec(P0_inv, dx0)
-            step = _matvec(H_inv, [g[0] + prior_pull[0], g[1] + prior_pull[1],
-                                   g[2] + prior_pull[2]])
-            x = [x[0] - step[0], x[1] - step[1], x[2] - step[2]]
-        x[2] = _wrap(x[2])
-        tr.pose, tr.cov = np.array(x), np.array(H_inv)
+        if not n:
+            return 0, k, used
+        if not ok:
+            raise np.linalg.LinAlgError("singular 3x3 matrix in the EKF update")
+        if rivals:
+            tr.log_w += log_l
+        tr.pose, tr.cov = pose, cov
         if self._has_map_cov:
-            if lins is None:
-                lins = [(b[2], b[4]) for b in used]
-            J = np.array([_jacobian(c, s, lin) for lin, _ in lins])  # (K, 3, 3)
-            W = np.array([_sym3(w) for _, w in lins])
-            tr.map_term = self._map_term(tr.pose, np.array(j), J, W)
-        return len(rows), k, np.array(j)
+            c, s = math.cos(th_lin), math.sin(th_lin)
+            J = np.zeros((n, 3, 3))  # the pose Jacobians at the last linearisation
+            J[:, 0, 0], J[:, 0, 1], J[:, 0, 2] = -c, -s, lin[:, 4]
+            J[:, 1, 0], J[:, 1, 1], J[:, 1, 2] = s, -c, -lin[:, 3]
+            J[:, 2, 2] = -1.0
+            tr.map_term = self._map_term(tr.pose, used, J, W[:, _SYM3])
+        return n, k, used
 
     def _map_term(self, pose, j, J, W) -> np.ndarray:
         """The pose error (3, 3) that this frame's map errors alone would cause.
@@ -585,29 +501,25 @@ class Localizer:
                                len(self.tracks), event, hyps, best.cov.copy())
 
 
-def _wrap(a: float) -> float:
-    """wrap_pi of one float."""
-    return (a + math.pi) % (2 * math.pi) - math.pi
+@functools.cache
+def _compiled():
+    """ceilnav._kernels: numba is imported with the first Localizer (not by ``import ceilnav``)
+    and every kernel compiled or loaded from its cache then."""
+    from ceilnav import _kernels
 
-
-class _Level:
-    """A frame's detections at one ceiling depth (see Localizer._frame)."""
-
-    __slots__ = ("p", "p_max", "dets")
-
-    def __init__(self, p, p_max, dets):
-        self.p = p  # (K, 2) robot-frame points
-        self.p_max = p_max  # their largest distance from the robot
-        self.dets = dets  # per detection (p_x, p_y, R (6,), W (6,) or None, det R)
+    _kernels.warm_up()
+    return _kernels
 
 
 class _Frame:
-    """A frame's detections: arm angles phi (K floats) and one _Level per ceiling depth."""
+    """A frame's detections: arm angles phi (K,) and, per ceiling level (L of them), the
+    robot-frame points p (L, K, 2) with their largest norm p_max (L,), the residual covariances
+    R and their inverses W (L, K, 6) and det R (L, K) (``ceilnav._kernels.frame_observations``)."""
 
-    __slots__ = ("phi", "levels")
+    __slots__ = ("phi", "p", "p_max", "R", "W", "det_R")
 
-    def __init__(self, phi, levels):
-        self.phi, self.levels = phi, levels
+    def __init__(self, phi, p, p_max, R, W, det_R):
+        self.phi, self.p, self.p_max, self.R, self.W, self.det_R = phi, p, p_max, R, W, det_R
 
 
 class _NearCache:
@@ -629,130 +541,5 @@ class _NearCache:
         self.mm = np.einsum("ij,ij->i", m, m)
 
 
-# ---------------------------------------------------------------------------------------------
-# The per-detection 3x3 algebra in Python floats. Symmetric matrices travel as their six entries
-# (00, 01, 02, 11, 12, 22); general ones as nested lists.
-
-def _linearise(x, y, th, c, s, m, p0, p1, phi):
-    """The planar cross factor (ceilnav.factors.cross_residual) of one detection at one pose.
-
-    Pose (x, y, th) with c, s = cos th, sin th; cross m = (x_m, y_m, theta_m); observation
-    (p0, p1, phi). Returns the residual ``r = [R^T (m_xy - x_xy) - p, quarter_diff(theta_m - th,
-    phi)]`` as (e0, e1, e2) and ``p_hat = R^T (m_xy - x_xy)`` as (hx, hy), which is all the pose
-    Jacobian ``J = [[-c, -s, hy], [s, -c, -hx], [0, 0, -1]]`` needs.
-    """
-    dx, dy = m[0] - x, m[1] - y
-    hx, hy = c * dx + s * dy, -s * dx + c * dy
-    e2 = (m[2] - th - phi + _QUARTER / 2) % _QUARTER - _QUARTER / 2
-    return hx - p0, hy - p1, e2, hx, hy
-
-
-def _jacobian(c, s, lin):
-    """The pose Jacobian (3, 3) nested lists of a linearisation from ``_linearise``."""
-    hx, hy = lin[3], lin[4]
-    return [[-c, -s, hy], [s, -c, -hx], [0.0, 0.0, -1.0]]
-
-
-def _normal_equations(P0_inv, c, s, items):
-    """``H = P0_inv + sum J^T W J`` (nested), ``g = sum J^T W r`` (3,) and ``sum r^T W r``.
-
-    items: (linearisation, W (6,)) per detection; J's columns are (-c, s, 0), (-s, -c, 0) and
-    (hy, -hx, -1).
-    """
-    (h00, h01, h02), (h10, h11, h12), (h20, h21, h22) = P0_inv
-    g0 = g1 = g2 = rWr = 0.0
-    for (e0, e1, e2, hx, hy), (w00, w01, w02, w11, w12, w22) in items:
-        if w02 == 0.0 and w12 == 0.0:  # W = blockdiag(W_xy, w22): the same sums without zeros
-            u00, u10 = -c * w00 + s * w01, -c * w01 + s * w11
-            u01, u11 = -s * w00 - c * w01, -s * w01 - c * w11
-            u02, u12 = hy * w00 - hx * w01, hy * w01 - hx * w11
-            a01 = -c * u01 + s * u11
-            a02 = -c * u02 + s * u12
-            a12 = -s * u02 - c * u12
-            h00 += -c * u00 + s * u10
-            h11 += -s * u01 - c * u11
-            h22 += hy * u02 - hx * u12 + w22
-            h01 += a01
-            h10 += a01
-            h02 += a02
-            h20 += a02
-            h12 += a12
-            h21 += a12
-            v0, v1, v2 = w00 * e0 + w01 * e1, w01 * e0 + w11 * e1, w22 * e2
-            g0 += -c * v0 + s * v1
-            g1 += -s * v0 - c * v1
-            g2 += hy * v0 - hx * v1 - v2
-            rWr += e0 * v0 + e1 * v1 + e2 * v2
-            continue
-        # W times J's columns
-        u00, u10, u20 = -c * w00 + s * w01, -c * w01 + s * w11, -c * w02 + s * w12
-        u01, u11, u21 = -s * w00 - c * w01, -s * w01 - c * w11, -s * w02 - c * w12
-        u02, u12, u22 = hy * w00 - hx * w01 - w02, hy * w01 - hx * w11 - w12, \
-            hy * w02 - hx * w12 - w22
-        a01 = -c * u01 + s * u11
-        a02 = -c * u02 + s * u12
-        a12 = -s * u02 - c * u12
-        h00 += -c * u00 + s * u10
-        h11 += -s * u01 - c * u11
-        h22 += hy * u02 - hx * u12 - u22
-        h01 += a01
-        h10 += a01
-        h02 += a02
-        h20 += a02
-        h12 += a12
-        h21 += a12
-        v0 = w00 * e0 + w01 * e1 + w02 * e2  # W r
-        v1 = w01 * e0 + w11 * e1 + w12 * e2
-        v2 = w02 * e0 + w12 * e1 + w22 * e2
-        g0 += -c * v0 + s * v1
-        g1 += -s * v0 - c * v1
-        g2 += hy * v0 - hx * v1 - v2
-        rWr += e0 * v0 + e1 * v1 + e2 * v2
-    return [[h00, h01, h02], [h10, h11, h12], [h20, h21, h22]], [g0, g1, g2], rWr
-
-
-def _add_rotated(R, M, c, s):
-    """R (6,) plus ``J_m M J_m^T`` for M (3, 3) nested and J_m = blockdiag(R(theta)^T, 1)."""
-    t00, t01, t02 = c * M[0][0] + s * M[1][0], c * M[0][1] + s * M[1][1], c * M[0][2] + s * M[1][2]
-    t10, t11, t12 = -s * M[0][0] + c * M[1][0], -s * M[0][1] + c * M[1][1], \
-        -s * M[0][2] + c * M[1][2]
-    return (R[0] + c * t00 + s * t01, R[1] - s * t00 + c * t01, R[2] + t02,
-            R[3] - s * t10 + c * t11, R[4] + t12, R[5] + M[2][2])
-
-
-def _sym3(a):
-    """Nested (3, 3) of six symmetric entries."""
-    return [[a[0], a[1], a[2]], [a[1], a[3], a[4]], [a[2], a[4], a[5]]]
-
-
-def _inv_sym3(a):
-    """Inverse (6,) and determinant of a symmetric 3x3 matrix given as six entries."""
-    a00, a01, a02, a11, a12, a22 = a
-    c00, c01, c02 = a11 * a22 - a12 * a12, a12 * a02 - a01 * a22, a01 * a12 - a11 * a02
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    return (c00 / det, c01 / det, c02 / det, (a00 * a22 - a02 * a02) / det,
-            (a02 * a01 - a00 * a12) / det, (a00 * a11 - a01 * a01) / det), det
-
-
-def _adjugate3(a):
-    """The adjugate (nested lists) and determinant of a 3x3 matrix given as nested lists."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
-    c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
-    adj = [[c00, a02 * a21 - a01 * a22, a01 * a12 - a02 * a11],
-           [c01, a00 * a22 - a02 * a20, a02 * a10 - a00 * a12],
-           [c02, a01 * a20 - a00 * a21, a00 * a11 - a01 * a10]]
-    return adj, a00 * c00 + a01 * c01 + a02 * c02
-
-
-def _inv3_list(a):
-    """Inverse (nested lists) of a 3x3 matrix (nested lists), by its adjugate."""
-    adj, det = _adjugate3(a)
-    if det == 0.0:
-        raise np.linalg.LinAlgError("singular 3x3 matrix")
-    return [[v / det for v in row] for row in adj]
-
-
-def _matvec(a, v):
-    return [a[0][0] * v[0] + a[0][1] * v[1] + a[0][2] * v[2],
-            a[1][0] * v[0] + a[1][1] * v[1] + a[1][2] * v[2],
-            a[2][0] * v[0] + a[2][1] * v[1] + a[2][2] * v[2]]
+# (n, 6) six symmetric entries -> (n, 3, 3)
+_SYM3 = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])

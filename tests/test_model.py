@@ -213,9 +213,9 @@ def test_the_worked_example_of_docs_conventions(mirrored, v, theta_deg):
 @pytest.mark.parametrize("mirrored", [False, True])
 @pytest.mark.parametrize("tilt", [(0.0, 0.0), (0.03, -0.02)])
 def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
-    """A handful of detections (a tracking frame) has its arm angles solved in Python floats,
-    larger batches with arrays (camera._arm_angle_scalar / _arm_angle_arrays): same rays, and
-    re-projected through the model the same pixels to 1e-9 px and image angles to 1e-12 rad
+    """A handful of detections (a tracking frame) has its arm angles solved by a compiled loop
+    (ceilnav._kernels.arm_angles), larger batches with arrays (camera._arm_angle_arrays): same
+    rays, and re-projected through the model the same pixels to 1e-9 px and image angles to 1e-12 rad
     (distortion, tilt, mirroring, the projection gradients in da/dq)."""
     from ceilnav import camera as camera_module
 
@@ -243,8 +243,14 @@ def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
     assert np.abs(quarter_diff(th_s, th_b)).max() < 1e-12
     # and both invert the image angle (two Newton steps: 1e-9 rad in the corners of this lens)
     assert np.abs(quarter_diff(th_s, th)).max() < 1e-7
-    # the two forms directly, on random non-conformal maps
-    A = rng.normal(size=(40, 2, 2)) * 0.1 + np.eye(2)
-    t = rng.uniform(0.0, np.pi / 2, 40)
-    d = quarter_diff(camera_module._arm_angle_scalar(t, A), camera_module._arm_angle_arrays(t, A))
-    assert np.abs(d).max() < 1e-12
+    # the two forms directly, on random non-conformal maps: none, one, many rows, 1 to 3 steps
+    from ceilnav._kernels import arm_angles
+
+    for n_rows in (0, 1, 40):
+        A = rng.normal(size=(n_rows, 2, 2)) * 0.1 + np.eye(2)
+        t = rng.uniform(0.0, np.pi / 2, n_rows)
+        for iterations in (1, 2, 3):
+            phi = arm_angles(t, A, iterations)
+            assert phi.shape == (n_rows,)
+            d = quarter_diff(phi, camera_module._arm_angle_arrays(t, A, iterations))
+            assert np.all(np.abs(d) < 1e-12)
