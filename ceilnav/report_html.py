@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from ceilnav.errors import CeilnavError
 from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text, check_writable
 
 _STYLE = """
@@ -185,3 +186,14 @@ def figure_png(fig, dpi: int = 90) -> bytes:
     fig.savefig(buf, format="png", dpi=dpi)
     plt.close(fig)
     return buf.getvalue()
+
+
+def check_report_folder(folder, names, force: bool = False, option: str = "--report") -> Path:
+    """Fail early (before a long run): ``folder`` is a file, or one of the report's files
+    ``names`` exists and force is off. The folder itself may not exist yet."""
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise CeilnavError(f"{folder}: {option} expects a folder, this is a file")
+    for name in names:
+        check_writable(folder / name, force)
+    return folder

@@ -23,9 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ceilnav.errors import CeilnavError
-from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text, check_writable
-from ceilnav.report_html import HtmlReport
+from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text
+from ceilnav.report_html import HtmlReport, check_report_folder
 
 from calib.ceiling.calibrate import CeilingCalibration
 
@@ -34,12 +33,7 @@ REPORT_FILES = ("report.md", "report.json", "residuals.png", "trajectory.png", "
 
 def check_report_writable(folder, force: bool = False) -> Path:
     """Fail early (before a long run) when a report file exists and force is off."""
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise CeilnavError(f"{folder}: --report expects a folder, this is a file")
-    for name in REPORT_FILES:
-        check_writable(folder / name, force)
-    return folder
+    return check_report_folder(folder, REPORT_FILES, force)
 
 
 def report_dict(cal: CeilingCalibration, check=None) -> dict:

@@ -21,9 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from calib.intrinsics.fit import IntrinsicsResult
-from calib.intrinsics.output import check_writable, write_atomic
-from ceilnav.errors import CeilnavError
-from ceilnav.report_html import HtmlReport
+from calib.intrinsics.output import write_atomic
+from ceilnav.report_html import HtmlReport, check_report_folder
 
 REPORT_FILES = ("report.json", "residuals.png", "uncertainty.png", "report.html")
 
@@ -98,13 +97,7 @@ def summary_text(result: IntrinsicsResult, n_worst: int = 5) -> str:
 
 def check_report_writable(folder, force: bool = False) -> Path:
     """Fail early if a report file exists in ``folder`` and force is off (folder may not exist)."""
-    folder = Path(folder)
-    if folder.exists() and not folder.is_dir():
-        raise CeilnavError(f"{folder}: --report expects a folder, this is a file")
-    for name in REPORT_FILES:
-        if (folder / name).exists():
-            check_writable(folder / name, force)
-    return folder
+    return check_report_folder(folder, REPORT_FILES, force)
 
 
 def _plot_residuals(result: IntrinsicsResult, path: str) -> None:

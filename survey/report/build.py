@@ -26,10 +26,9 @@ import numpy as np
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Calibration, Detections, Drive, Map, Poses
-from ceilnav.formats.atomic import check_writable
 from ceilnav.localize_drive import DriveLocalization, localize_drive
 from ceilnav.localizer import LocalizerConfig
-from ceilnav.report_html import HtmlReport
+from ceilnav.report_html import HtmlReport, check_report_folder
 
 from survey.report.flags import FlagRules, flag_landmarks, high_rms_threshold, map_flags_of
 from survey.report.plots import (plot_map, plot_observations, plot_relocalization,
@@ -91,12 +90,7 @@ class ReportSummary:
 
 def check_report_writable(outdir, force: bool = False) -> Path:
     """Fail early (before the long run) when OUTDIR is a file or a report file exists."""
-    outdir = Path(outdir)
-    if outdir.exists() and not outdir.is_dir():
-        raise CeilnavError(f"{outdir}: -o expects a folder, this is a file")
-    for name in REPORT_FILES:
-        check_writable(outdir / name, force)
-    return outdir
+    return check_report_folder(outdir, REPORT_FILES, force, option="-o")
 
 
 def build_report(lmap: Map, drive: Drive, calib: Calibration, detections: Detections | None,
