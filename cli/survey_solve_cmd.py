@@ -21,7 +21,7 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
                   "odometry_inflate", "huber_k", "outlier_p", "min_observations", "merge_m",
                   "merge_deg", "max_rounds", "max_iterations", "anchor_sigma_xy",
                   "anchor_sigma_theta_deg", "align_tol_m", "align_tol_deg", "unseen_margin_px",
-                  "refine_existing", "pose_covariances", "jobs"]
+                  "refine_existing", "pose_covariances", "refine_calib", "jobs"]
 
 
 @click.command("solve", help="Survey the building's crosses (x, y, theta, covariance) from a drive "
@@ -41,6 +41,11 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
               help="An existing map to extend: its crosses stay fixed, new ones are added.")
 @click.option("--refine-existing", is_flag=True,
               help="With --map: let the existing crosses move (priors with their covariance).")
+@click.option("--refine-calib", is_flag=True,
+              help="Refine the calibration too (k, principal point, mount, tilt), jointly with "
+                   "the map; what the drive does not determine is kept and reported.")
+@click.option("--calib-out", "calib_out", type=click.Path(path_type=Path),
+              help="With --refine-calib: write the refined calib.yaml (sigmas, not_observable).")
 @click.option("-o", "--output", type=click.Path(path_type=Path), help="map.yaml to write.")
 @click.option("--poses", "poses_path", type=click.Path(path_type=Path),
               help="Also write the solved robot poses (poses.csv).")
@@ -82,7 +87,8 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @settings_file(CONFIG, SOLVE_SETTINGS, section="solve", required=["drive_dir", "calib_path",
                                                                   "output"])
 def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, existing_path,
-          refine_existing, output, poses_path, pose_covariances, report_dir, sigma_px,
+          refine_existing, refine_calib, calib_out, output, poses_path, pose_covariances,
+          report_dir, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
           anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
@@ -95,7 +101,11 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
 
     if anchors_path and existing_path:
         raise click.UsageError("give --anchors or --map, not both")
+    if calib_out and not refine_calib:
+        raise click.UsageError("--calib-out needs --refine-calib")
     check_writable(output, force)  # fail before the work, not after
+    if calib_out:
+        check_writable(calib_out, force)
     if poses_path:
         check_writable(poses_path, force)
     rad = np.radians
@@ -108,7 +118,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         anchor_sigma_theta=float(rad(anchor_sigma_theta_deg)), align_tol_m=align_tol_m,
         align_tol_rad=float(rad(align_tol_deg)), refine_existing=refine_existing,
         pose_covariances=bool(poses_path and pose_covariances),
-        unseen_margin_px=unseen_margin_px)
+        unseen_margin_px=unseen_margin_px, refine_calib=refine_calib)
     drive, calib = read_drive(drive_dir), read_calib(calib_path)
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
@@ -144,8 +154,14 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         write_poses(poses_path, result.poses, force=force)
     if report_dir:
         write_report(report_dir, result, force=force)
+    if calib_out:
+        from ceilnav.formats import write_calib
+        from survey.solve.refine_calib import to_calibration
+
+        write_calib(calib_out, to_calibration(calib, result.calibration), force=force)
     click.echo(result.summary())
     click.echo(f"map: {output}" + (f"; poses: {poses_path}" if poses_path else "")
+               + (f"; calibration: {calib_out}" if calib_out else "")
                + (f"; report: {report_dir}/" if report_dir else ""))
 
 

@@ -27,6 +27,7 @@ solve:
   unseen_margin_px: 40.0       # an existing cross this far inside an image is expected
   refine_existing: false       # with --map: the existing crosses move (priors)
   pose_covariances: false      # with --poses: fill the covariance columns
+  refine_calib: false          # also refine the calibration (with --calib-out; see docs/survey.md)
 
 simulate:
   seed: 0

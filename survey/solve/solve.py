@@ -76,6 +76,7 @@ class SurveyOptions:
     height_prior_sigma: float = 0.002  # m: the prior toward h_m (about the calibration's own)
     height_prior_k: float = 2.0  # its Huber threshold (whitened): linear beyond 4 mm
     height_sigma_max: float = 0.005  # m: a height is written only with a marginal sigma below
+    refine_calib: bool = False  # refine the calibration too (survey.solve.refine_calib)
     frontend: FrontendOptions = field(default_factory=FrontendOptions)
 
 
@@ -102,6 +103,7 @@ class SurveyResult:
     depth: np.ndarray | None = None  # (M,) solved ceiling depths above the optical centre
     depth_sigma: np.ndarray | None = None  # (M,) their marginal sigmas (NaN: not a variable)
     height_resolved: np.ndarray | None = None  # (M,) bool: off the reference ceiling, resolved
+    calibration: object | None = None  # refine_calib: survey.solve.refine_calib.RefinedCalibration
 
     def summary(self, worst: int = 5) -> str:
         n_used = int((self.assoc >= 0).sum())
@@ -121,6 +123,8 @@ class SurveyResult:
             lines.append("worst landmarks: " + ", ".join(
                 f"{self.map.ids[j]} {self.landmark_rms_px[j]:.2f} px ({self.landmark_n_obs[j]} obs)"
                 for j in order))
+        if self.calibration is not None:
+            lines.append(self.calibration.summary())
         unseen = [i for i, f in self.flags.items() if "unseen" in f]
         if unseen:
             lines.append(f"existing crosses not seen where the map says ({len(unseen)}): "
@@ -130,15 +134,35 @@ class SurveyResult:
 
 def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sigma_px=None,
                  frame_times=None, anchors: Map | None = None, existing: Map | None = None,
-                 options: SurveyOptions = SurveyOptions(), progress=None) -> SurveyResult:
+                 options: SurveyOptions = SurveyOptions(), progress=None,
+                 _refine_names=None) -> SurveyResult:
     """Survey the crosses of a drive (see the module docstring).
 
     odometry (N, 3): odometry poses at the N frames; det_frame (K,) frame of each detection;
     det_uv (K, 2) px; det_theta (K,) image angles; det_sigma_px (K,) or None (options.sigma_px);
     frame_times (N,) for the output poses (default 0, 1, ...). anchors: known crosses in the
     building's frame; existing: an earlier map to extend. ``progress(step, n)`` for long steps.
+    With ``options.refine_calib`` the survey runs twice: with the given calibration, then with
+    the calibration refined on that solution, refined again at the end (``res.calibration``).
     """
     opt = options
+    if opt.refine_calib:
+        from survey.solve.refine_calib import refine_in_survey
+
+        args = (odometry, camera, det_frame, det_uv, det_theta, det_sigma_px, frame_times,
+                anchors, existing, replace(opt, refine_calib=False), progress)
+        first = solve_survey(*args[:9], replace(opt, refine_calib=False, max_rounds=2), progress)
+        final = {}
+
+        def final_pass(camera1, names):
+            final["res"] = solve_survey(*(args[:1] + (camera1,) + args[2:]), _refine_names=names)
+            return final["res"].calibration
+
+        cal = refine_in_survey(first, final_pass, camera)
+        out = final["res"]
+        out.calibration = cal
+        out.timings = {**out.timings, "first_pass": sum(first.timings.values())}
+        return out
     odo = np.asarray(odometry, float).reshape(-1, 3)
     n = len(odo)
     det_frame = np.asarray(det_frame, int).reshape(-1)
@@ -297,6 +321,16 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
         det_lm, lms, protected, known_of, dep, poses, res, g = rounds(
             det_lm, lms, protected, known_of, dep, poses, prior_fn, False)
     timings["solve"] = time.perf_counter() - t0
+    calibration = None
+    if _refine_names is not None:  # the final pass of refine_calib: camera, poses, map jointly
+        from survey.solve.refine_calib import refine_calibration
+
+        t0 = time.perf_counter()
+        calibration = refine_calibration(camera, g, poses, lms, res.depth, names=_refine_names)
+        camera, poses, lms = calibration.camera, calibration.poses, calibration.landmarks
+        res = replace(res, poses=poses, landmarks=lms, depth=calibration.depth,
+                      det_residuals=calibration.det_residuals, cost=calibration.cost_after)
+        timings["refine_calib"] = time.perf_counter() - t0
 
     if res.depth is not None:
         g = replace(g, depth=res.depth.copy())  # the graph at its solution
@@ -376,7 +410,7 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
     return SurveyResult(lmap, out_poses, lcov, assoc, rms, lrms, n_obs, flags,
                         state["iterations"], res.cost, state["rounds"], fe.n_loop_closures,
                         state["verification"], timings, g, (fe.poses, init_l),
-                        res.depth, z_sigma, resolved)
+                        res.depth, z_sigma, resolved, calibration)
 
 
 def _initial_crosses(poses, frame, lm, p, phi, m) -> np.ndarray:
