@@ -49,6 +49,9 @@ from survey.solve.heights import find_off_reference_crosses, reassociate
 from survey.solve.verify import check_associations, compact
 
 
+VERIFY_REL_TOL = 1e-6  # LM stop of the solves whose only use is the next verification
+
+
 @dataclass(frozen=True)
 class SurveyOptions:
     """Noise models, robust loss, verification and the gauge. Units: m, rad, px."""
@@ -219,13 +222,14 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
                        depth_prior_sigma=opt.height_prior_sigma,
                        depth_prior_k=opt.height_prior_k)
 
-    def solve_once(det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first):
+    def solve_once(det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first,
+                   rel_tol=1e-10):
         det_lm, lms, protected, old = compact(det_lm, lms, protected, protected.copy())
         known_of = known_of[old] if len(old) else known_of[:0]
         dep = dep[old]
         g = _graph(base, det_lm, det_frame, uv, theta, sig, sig_t, len(lms), fix_first)
         g = with_depths(prior_fn(g, known_of), dep)
-        res = solve_graph(camera, g, poses, lms.copy(), opt.max_iterations,
+        res = solve_graph(camera, g, poses, lms.copy(), opt.max_iterations, rel_tol=rel_tol,
                           progress=(lambda it, c: progress("solve", 1)) if progress else None)
         state["rounds"] += 1
         state["iterations"] += res.iterations
@@ -234,10 +238,13 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
         return det_lm, lms, protected, known_of, dep, res, g
 
     def rounds(det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first):
+        # the rounds before the last are only there to judge the associations: a looser stop
+        # (VERIFY_REL_TOL) is enough for that; the final solve goes on to 1e-10 from there
         res, changed = None, False
         for _ in range(opt.max_rounds):
             det_lm, lms, protected, known_of, dep, res, g = solve_once(
-                det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first)
+                det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first,
+                VERIFY_REL_TOL)
             poses, lms = res.poses, res.landmarks
             r2 = np.full(k, np.nan)
             used = np.flatnonzero(det_lm >= 0)
@@ -253,10 +260,11 @@ def solve_survey(odometry, camera: Camera, det_frame, det_uv, det_theta, det_sig
             lms, protected = lms2, protected2
             if not changed:
                 break
-        if changed:  # the last verification changed the associations: solve them once more
-            det_lm, lms, protected, known_of, dep, res, g = solve_once(
-                det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first)
-            poses, lms = res.poses, res.landmarks
+        # the final solve: the last verification's associations, to full precision (when that
+        # verification changed nothing this continues the last round's LM for a few iterations)
+        det_lm, lms, protected, known_of, dep, res, g = solve_once(
+            det_lm, lms, protected, known_of, dep, poses, prior_fn, fix_first)
+        poses, lms = res.poses, res.landmarks
         det_lm, lms, protected, old = compact(det_lm, lms, protected, protected.copy())
         known_of, dep = known_of[old], dep[old]
         return det_lm, lms, protected, known_of, dep, poses, res, g
