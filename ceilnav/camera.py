@@ -219,7 +219,7 @@ class Camera:
 
     # ----------------------------------------------------------------------------- world to image
     def project(self, poses, landmarks, depth=None, get_gradients=False,
-                get_depth_gradient=False):
+                get_depth_gradient=False, get_angle_gradient=False):
         """Pixel position and image angle of crosses seen from robot poses.
 
         poses:     (N, 3) robot poses (x, y, theta), broadcast against landmarks.
@@ -227,7 +227,15 @@ class Camera:
         depth:     (N,) ceiling depth above the optical centre; default h_m.
         Returns q (N, 2) raw pixels and theta_i (N,) in [0, pi/2). With ``get_gradients`` also
         dq_dpose (N, 2, 3) and dq_dlandmark (N, 2, 2) (with respect to the cross's x, y); with
-        ``get_depth_gradient`` as well, dq_ddepth (N, 2) last (``dq/dp_robot`` along z).
+        ``get_depth_gradient`` as well, dq_ddepth (N, 2) last (``dq/dp_robot`` along z). With
+        ``get_angle_gradient`` (and get_gradients) finally dtheta_dpsi (N,): the image angle's
+        derivative with respect to the cross's orientation relative to the robot,
+        ``psi = theta_m - theta_r``, at a fixed point. Turning the arms by d psi turns their image
+        directions ``d1, d2`` by ``d d1 = d2 d psi``, ``d d2 = -d1 d psi``, so each arm's image
+        angle moves by ``(d1 x d2) / |d_a|^2`` and the four-fold mean by the average of the two
+        (exactly: the argument of a sum of two unit phasors is the mean of their arguments).
+        It is +-1 for a conformal image (-1 when mirrored). The angle's dependence on the
+        point's position needs the lens's second derivatives, which mrcal does not give.
         """
         poses = np.atleast_2d(np.asarray(poses, float))
         landmarks = np.atleast_2d(np.asarray(landmarks, float))
@@ -256,9 +264,14 @@ class Camera:
         dq_dpose = np.empty((n, 2, 3))
         dq_dpose[:, :, :2] = -dq_dlandmark
         dq_dpose[:, :, 2] = np.einsum("nij,nj->ni", dq_dxy, np.stack([py, -px], -1))
+        out = (q, theta_i, dq_dpose, dq_dlandmark)
         if get_depth_gradient:
-            return q, theta_i, dq_dpose, dq_dlandmark, dq_dprobot[:, :, 2]
-        return q, theta_i, dq_dpose, dq_dlandmark
+            out += (dq_dprobot[:, :, 2],)
+        if get_angle_gradient:
+            d1, d2 = dq_arms[:, 0], dq_arms[:, 1]
+            cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+            out += (0.5 * cross * (1.0 / np.sum(d1 * d1, 1) + 1.0 / np.sum(d2 * d2, 1)),)
+        return out
 
     # ----------------------------------------------------------------------------- image to world
     def unproject(self, q, theta_i) -> CeilingRays:

@@ -254,3 +254,24 @@ def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
             assert phi.shape == (n_rows,)
             d = quarter_diff(phi, camera_module._arm_angle_arrays(t, A, iterations))
             assert np.all(np.abs(d) < 1e-12)
+
+
+@pytest.mark.parametrize("mirrored", [False, True])
+def test_angle_gradient_matches_finite_differences(mirrored):
+    """dtheta_i/dpsi from Camera.project against central differences in the cross's theta, on a
+    distorted, tilted lens (where it is not +-1) and both mirrorings."""
+    rng = np.random.default_rng(11)
+    cam = Camera("LENSMODEL_OPENCV5", np.array([520.0, 515, 330, 236, -0.25, 0.06, 1e-3, -5e-4, 0]),
+                 (640, 480), mirrored=mirrored, mount=Mount(0.1, -0.05, 0.4, 0.3),
+                 tilt=(0.02, -0.015), h_m=2.4)
+    poses = np.c_[rng.uniform(-1, 1, (50, 2)), rng.uniform(-np.pi, np.pi, 50)]
+    lms = np.c_[poses[:, :2] + rng.uniform(-1.2, 1.2, (50, 2)), rng.uniform(0, np.pi / 2, 50)]
+    *_, dth = cam.project(poses, lms, get_gradients=True, get_angle_gradient=True)
+    h = 1e-6
+    up, down = lms.copy(), lms.copy()
+    up[:, 2] += h
+    down[:, 2] -= h
+    num = quarter_diff(cam.project(poses, up)[1], cam.project(poses, down)[1]) / (2 * h)
+    np.testing.assert_allclose(dth, num, atol=1e-7)
+    assert np.max(np.abs(np.abs(dth) - 1)) > 1e-3  # the lens makes it differ from +-1
+    assert np.all(np.sign(dth) == (-1 if mirrored else 1))

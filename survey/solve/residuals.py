@@ -1,10 +1,14 @@
 """Whitened residuals and Jacobians of the survey's factors, vectorised (see survey.solve.graph).
 
 Detections go through ``Camera.project``: the pixel Jacobians are its analytic
-``dq/dpose`` and ``dq/dlandmark``. The image angle's Jacobian is not provided by the model; it is
-taken by forward differences through the same ``Camera.project`` (step 1e-7): with respect to the
-cross's theta (exactly -+1 for a conformal image), the pose's theta, and the cross's x, y (non-zero
-only with distortion or tilt; the pose's x, y enter as minus the cross's, since only m - r counts).
+``dq/dpose`` and ``dq/dlandmark``. The image angle's derivative with respect to the cross's
+orientation relative to the robot (psi = theta_m - theta_r) is the model's too
+(``get_angle_gradient``: exactly -+1 for a conformal image). Its dependence on where the point is
+in the image needs the lens's second derivatives, which mrcal does not give, so it is taken by
+forward differences through the same ``Camera.project`` (step 1e-7) in the cross's x and y (non-zero
+only with distortion, fx != fy or tilt); the pose's x, y enter as minus the cross's, and the pose's
+theta as ``-d theta/d psi`` plus the point's turn, ``p = R(theta_r)^T (m - r)``,
+``dp/d theta_r = (p_y, -p_x)``, ``d theta/dp = (d theta/dm) R(theta_r)``.
 With a cross's ceiling depth as a variable (``depth_jacobian``), the pixel part of ``dr/d depth`` is
 the model's ``dq/d depth`` (``Camera.project(get_depth_gradient=True)``), the angle part again a
 forward difference (the arms' image directions change with depth only through distortion/tilt).
@@ -47,32 +51,40 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
         r[:, :2] = (q - uv) / sigma_px[:, None]
         r[:, 2] = quarter_diff(th, theta) / sigma_theta
         return r
-    # one call for the point and the four angle perturbations (cross x, y, theta; pose theta)
-    nb = 6 if depth_jacobian else 5  # (and a sixth for the depth)
+    # one call for the point and the angle's perturbations of the point: the cross's x and y
+    # (and its depth); the orientation's derivative is the model's own (get_angle_gradient)
+    nb = 4 if depth_jacobian else 3
     Ps = np.concatenate([P] * nb)
     Ls = np.concatenate([L] * nb)
-    for b, col in enumerate((0, 1, 2)):
-        Ls[(b + 1) * k:(b + 2) * k, col] += FD_STEP
-    Ps[4 * k:5 * k, 2] += FD_STEP
+    Ls[k:2 * k, 0] += FD_STEP
+    Ls[2 * k:3 * k, 1] += FD_STEP
     ds = None if d is None else np.concatenate([d] * nb)
     if depth_jacobian:
         if d is None:
             raise ValueError("depth_jacobian needs the crosses' depths")
-        ds[5 * k:] += FD_STEP
-        q, th_all, dq_dpose, dq_dlm, dq_dd = camera.project(Ps, Ls, ds, get_gradients=True,
-                                                            get_depth_gradient=True)
+        ds[3 * k:] += FD_STEP
+        q, th_all, dq_dpose, dq_dlm, dq_dd, dth_dpsi = camera.project(
+            Ps, Ls, ds, get_gradients=True, get_depth_gradient=True, get_angle_gradient=True)
     else:
-        q, th_all, dq_dpose, dq_dlm = camera.project(Ps, Ls, ds, get_gradients=True)
-    q, th, dq_dpose, dq_dlm = q[:k], th_all[:k], dq_dpose[:k], dq_dlm[:k]
+        q, th_all, dq_dpose, dq_dlm, dth_dpsi = camera.project(Ps, Ls, ds, get_gradients=True,
+                                                               get_angle_gradient=True)
+    q, th, dq_dpose, dq_dlm, dth_dpsi = q[:k], th_all[:k], dq_dpose[:k], dq_dlm[:k], dth_dpsi[:k]
     r[:, :2] = (q - uv) / sigma_px[:, None]
     r[:, 2] = quarter_diff(th, theta) / sigma_theta
     J_pose = np.zeros((k, 3, 3))
     J_lm = np.zeros((k, 3, 3))
     J_pose[:, :2, :] = dq_dpose / sigma_px[:, None, None]
     J_lm[:, :2, :2] = dq_dlm / sigma_px[:, None, None]
-    for b in range(3):  # d theta_i / d (x_m, y_m, theta_m)
+    for b in range(2):  # d theta_i / d (x_m, y_m), through the lens (zero for a conformal one)
         J_lm[:, 2, b] = quarter_diff(th_all[(b + 1) * k:(b + 2) * k], th) / FD_STEP
-    J_pose[:, 2, 2] = quarter_diff(th_all[4 * k:5 * k], th) / FD_STEP
+    J_lm[:, 2, 2] = dth_dpsi
+    # the pose: its x, y enter as minus the cross's; its theta turns psi and moves the point,
+    # p = R(theta_r)^T (m - r), dp/dtheta_r = (p_y, -p_x), d theta_i/dp = (d theta_i/dm) R(theta_r)
+    c, s_ = np.cos(P[:, 2]), np.sin(P[:, 2])
+    dx, dy = L[:, 0] - P[:, 0], L[:, 1] - P[:, 1]
+    px, py = c * dx + s_ * dy, -s_ * dx + c * dy
+    g0, g1 = J_lm[:, 2, 0], J_lm[:, 2, 1]
+    J_pose[:, 2, 2] = -dth_dpsi + (g0 * c + g1 * s_) * py - (-g0 * s_ + g1 * c) * px
     J_pose[:, 2, :2] = -J_lm[:, 2, :2]
     J_pose[:, 2, :] /= sigma_theta[:, None]
     J_lm[:, 2, :] /= sigma_theta[:, None]
@@ -80,7 +92,7 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
         return r, J_pose, J_lm
     J_d = np.empty((k, 3))
     J_d[:, :2] = dq_dd[:k] / sigma_px[:, None]
-    J_d[:, 2] = quarter_diff(th_all[5 * k:], th) / FD_STEP / sigma_theta
+    J_d[:, 2] = quarter_diff(th_all[3 * k:], th) / FD_STEP / sigma_theta
     return r, J_pose, J_lm, J_d
 
 
