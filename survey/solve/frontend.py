@@ -34,7 +34,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from ceilnav import se2
-from ceilnav.angles import QUARTER, wrap_pi
+from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
 from ceilnav.camera import Camera, CeilingRays
 from ceilnav.factors import cross_residual
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
@@ -43,6 +43,9 @@ from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise, predict, relative_motion
 
 _ANGLE_FLOOR2 = np.radians(0.05) ** 2  # rad^2 added to every angle variance
+
+LOOP_CACHE_M = 1e-3  # a cached loop-closure index is reused while its crosses moved less
+LOOP_CACHE_RAD = 1e-3
 
 
 @dataclass(frozen=True)
@@ -185,7 +188,8 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
             if len(old) >= 2 and f - loop_state["last"] >= opt.loop_every:
                 loop_state["last"] = f
                 hit = _try_loop(camera, pose, _ray_subset(rays, rows), sigma_px[rows],
-                                sigma_theta[rows], store.xyt(old), old, glc, opt, reach)
+                                sigma_theta[rows], store.xyt(old), old, glc, opt, reach,
+                                loop_state)
                 if hit is None:
                     loop_state["count"] = 0
                 else:
@@ -323,11 +327,15 @@ def _inv3(A) -> np.ndarray:
     return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
 
 
-def _try_loop(camera, pose, rays, sigma_px, sigma_theta, old_xyt, old_ids, glc, opt, reach):
+def _try_loop(camera, pose, rays, sigma_px, sigma_theta, old_xyt, old_ids, glc, opt, reach,
+              cache=None):
     """A loop-closure hypothesis (pose, cov, assignment as landmark ids) or None.
 
     A hypothesis counts at most one inlier per detection, so frames with fewer than
     ``loop_min_inliers`` detections are not tried (the answer would be None anyway).
+    ``cache`` (a dict kept across frames) holds the last local GlobalLocalizer: consecutive
+    attempts mostly see the same old crosses, and its pair index is reused while they are the
+    same crosses within LOOP_CACHE_M of where they were.
     """
     if len(rays) < max(2, opt.loop_min_inliers):
         return None
@@ -335,7 +343,15 @@ def _try_loop(camera, pose, rays, sigma_px, sigma_theta, old_xyt, old_ids, glc, 
     if near.sum() < 2:
         return None
     sub, sub_ids = old_xyt[near], old_ids[near]
-    gl = GlobalLocalizer(sub, camera, config=glc)
+    hit = cache.get("gl") if cache is not None else None
+    if (hit is not None and np.array_equal(hit[0], sub_ids)
+            and np.max(np.abs(hit[1][:, :2] - sub[:, :2])) < LOOP_CACHE_M
+            and np.max(np.abs(quarter_diff(hit[1][:, 2], sub[:, 2]))) < LOOP_CACHE_RAD):
+        gl = hit[2]
+    else:
+        gl = GlobalLocalizer(sub, camera, config=glc)
+        if cache is not None:
+            cache["gl"] = (sub_ids.copy(), sub.copy(), gl)
     res = gl.localize(rays, float(np.median(sigma_px)),
                       float(np.median(sigma_theta)))
     if res.status != "ok" or res.best.n_inliers < opt.loop_min_inliers:
