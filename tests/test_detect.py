@@ -253,3 +253,315 @@ def test_crosses_just_above_the_third_pass_limit(length_px):
         _assert_found(det, q, theta, 0.08)
         errs.append(np.hypot(*(det.uv[0] - q)))
     assert np.sqrt(np.mean(np.square(errs))) < 0.04
+
+
+# ---------------------------------------------------------------- compiled kernels vs numpy
+# The numpy forms below are the specifications of ceilnav._detect_kernels (the array code the
+# kernels replaced); the kernels must agree to 1e-9 px on candidates of rendered frames.
+from ceilnav import _detect_kernels as _dk  # noqa: E402
+from ceilnav.detect import candidates as _cand  # noqa: E402
+from ceilnav.detect.fitspace import LUT_STEP, FitSpace  # noqa: E402
+
+_Q = np.pi / 2
+_BAR_ARM = np.array([[[0, 2], [0, 2]], [[1, 3], [1, 3]]])
+_BAR_SIDE = np.array([[[0, 1], [1, 0]], [[0, 1], [1, 0]]])
+
+
+def _reference_sample(img, pts):
+    """Bilinear samples at points (..., 2) = (x, y), the point clamped to the image, NaN -> -10."""
+    h, w = img.shape
+    p = np.where(np.isnan(pts), -10.0, pts)
+    x, y = np.clip(p[..., 0], 0, w - 1), np.clip(p[..., 1], 0, h - 1)
+    j, i = np.minimum(x.astype(int), w - 2), np.minimum(y.astype(int), h - 2)
+    fx, fy = x - j, y - i
+    g = img.astype(float)
+    return ((1 - fy) * ((1 - fx) * g[i, j] + fx * g[i, j + 1])
+            + fy * ((1 - fx) * g[i + 1, j] + fx * g[i + 1, j + 1]))
+
+
+def _reference_first_crossing(f, thr):
+    below = f < thr[..., None]
+    i = np.argmax(below, -1)
+    found = below.any(-1) & (i > 0)
+    i = np.maximum(i, 1)
+    f1 = np.take_along_axis(f, (i - 1)[..., None], -1)[..., 0]
+    f2 = np.take_along_axis(f, i[..., None], -1)[..., 0]
+    den = np.where(np.abs(f1 - f2) < 1e-6, 1e-6, f1 - f2)
+    return i - 1 + np.clip((f1 - thr) / den, 0, 1), found
+
+
+def _reference_median_rows(x):
+    fin = np.isfinite(x)
+    cnt = fin.sum(1)
+    srt = np.sort(np.where(fin, x, np.inf), 1)
+    med = srt[np.arange(len(x)), np.maximum(cnt - 1, 0) // 2]
+    return np.where(cnt > 0, med, np.nan)
+
+
+def _inside(p, shape):
+    h, w = shape
+    return (p[..., 0] >= 0) & (p[..., 0] <= w - 1) & (p[..., 1] >= 0) & (p[..., 1] <= h - 1)
+
+
+def _reference_edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
+    K = len(c)
+    ang = phi[:, None] + _Q * np.arange(4)[None]
+    D = np.stack([np.cos(ang), np.sin(ang)], -1)
+    N = np.stack([-D[..., 1], D[..., 0]], -1)
+    sides = np.array([1.0, -1.0])
+    m = 1.5 + 0.15 * W
+    t0, t1 = W / 2 + m, np.maximum(L / 2 - m, W / 2 + m + 1.0)
+    t = t0[:, None] + (t1 - t0)[:, None] * np.linspace(0, 1, T)[None]
+    s_len = 0.9 * W + 2.5
+    s = (-0.5 * W + 0.5)[:, None] + s_len[:, None] * np.linspace(0, 1, S)[None]
+    base = (c[:, None, None, None, :] + t[:, None, None, :, None] * D[:, :, None, None, :]
+            + (sides[None, None, :, None, None] * (W / 2)[:, None, None, None, None])
+            * N[:, :, None, None, :])
+    out_dir = sides[None, None, :, None] * N[:, :, None, :]
+    pts = base[:, :, :, :, None, :] + s[:, None, None, None, :, None] * out_dir[:, :, :, None, None, :]
+    f = sign * _reference_sample(img, pts)
+    inner, outer = f[..., :3].mean(-1), f[..., -3:].mean(-1)
+    idx, found = _reference_first_crossing(f, 0.5 * (inner + outer))
+    valid = found & (inner - outer >= min_contrast) & _inside(pts[..., 0, :], img.shape) \
+        & _inside(pts[..., -1, :], img.shape)
+    s_edge = s[:, 0][:, None, None, None] + idx * (s_len / (S - 1))[:, None, None, None]
+    with np.errstate(all="ignore"):
+        med = _reference_median_rows(np.where(valid, s_edge, np.nan).reshape(K * 8, T)).reshape(K, 4, 2)
+    valid &= np.abs(s_edge - med[..., None]) <= np.maximum(1.5, 0.2 * W)[:, None, None, None]
+    E = base + s_edge[..., None] * out_dir[:, :, :, None, :]
+    lin = _reference_median_rows(np.where(valid, inner, np.nan).reshape(K, -1))
+    lout = _reference_median_rows(np.where(valid, outer, np.nan).reshape(K, -1))
+    return E, valid, lin, lout
+
+
+def _reference_fit_bars(X, valid):
+    K, T = X.shape[0], X.shape[3]
+    V = valid[:, _BAR_ARM, _BAR_SIDE].reshape(K, 2, 2, 2 * T)
+    G = np.where(V[..., None], X[:, _BAR_ARM, _BAR_SIDE].reshape(K, 2, 2, 2 * T, 2), 0.0)
+    w = V.astype(float)
+    for it in range(3):
+        cnt = w.sum(-1)
+        mean = np.einsum("kbli,kbliu->kblu", w, G) / np.maximum(cnt, 1)[..., None]
+        dG = G - mean[..., None, :]
+        C = np.einsum("kbli,kbliu,kbliv->kbuv", w, dG, dG)
+        ang_major = 0.5 * np.arctan2(2 * C[..., 0, 1], C[..., 0, 0] - C[..., 1, 1])
+        n = np.stack([-np.sin(ang_major), np.cos(ang_major)], -1)
+        off = np.einsum("kbu,kblu->kbl", n, mean)
+        flip = off[..., 0] < off[..., 1]
+        n = np.where(flip[..., None], -n, n)
+        off = np.where(flip[..., None], -off, off)
+        r = np.einsum("kbu,kbliu->kbli", n, G) - off[..., None]
+        if it == 2:
+            break
+        ra = np.where(w > 0, np.abs(r), np.nan)
+        with np.errstate(all="ignore"):
+            mad = 1.4826 * _reference_median_rows(ra.reshape(K, -1))
+            mad_bar = 1.4826 * _reference_median_rows(ra.reshape(K * 2, -1)).reshape(K, 2)
+        fin = lambda x: np.where(np.isfinite(x), x, 1.0)  # noqa: E731
+        thr = np.repeat(np.maximum(3 * fin(mad), 0.15)[:, None], 2, 1)
+        kept = (V & (np.abs(r) < thr[:, :, None, None])).sum((2, 3))
+        weak = kept < 0.25 * np.maximum(V.sum((2, 3)), 1)
+        thr = np.where(weak, np.maximum(3 * fin(mad_bar), 0.15), thr)
+        w = (V & (np.abs(r) < thr[:, :, None, None])).astype(float)
+    return n, off, w.sum(-1), (w * r * r).sum((1, 2, 3))
+
+
+def _reference_tip_profiles(img, sign, uv, theta, r_min, r_max, R, thr):
+    ang = theta[:, None] + _Q * np.arange(4)[None]
+    D2 = np.stack([np.cos(ang), np.sin(ang)], -1)
+    rr = r_min[:, None] + (r_max - r_min)[:, None] * np.linspace(0, 1, R)[None]
+    tp = uv[:, None, None, :] + rr[:, None, :, None] * D2[:, :, None, :]
+    ft = sign * _reference_sample(img, tp)
+    ti, found = _reference_first_crossing(ft, np.broadcast_to(thr[:, None], (len(uv), 4)))
+    half = r_min[:, None] + ti * ((r_max - r_min) / (R - 1))[:, None]
+    found &= _inside(uv[:, None, :] + half[..., None] * D2, img.shape)
+    cont = ~(ft < thr[:, None, None]).any(-1) & _inside(tp[:, :, -1], img.shape)
+    return half, found, cont
+
+
+def _reference_blob_estimate(roi, dt):
+    ys, xs = np.nonzero(roi)
+    ty, tx = np.nonzero(dt >= dt.max() - 0.5)
+    cx, cy = tx.mean(), ty.mean()
+    dx, dy = xs - cx, ys - cy
+    a, b = dx * dx - dy * dy, 2 * dx * dy
+    r2 = np.maximum(dx * dx + dy * dy, 1e-12)
+    phi = (np.arctan2(np.sum(2 * a * b / r2), np.sum((a * a - b * b) / r2)) / 4) % _Q
+    c, s = np.cos(phi), np.sin(phi)
+    L = float(np.max(np.maximum(np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)))) * 2 + 1
+    return cx, cy, phi, L - np.sqrt(max(L * L - len(xs), 0.0)), L
+
+
+def _reference_table_bilinear(g, q, step):
+    x = np.nan_to_num(q / step, nan=0.0)
+    gh, gw = g.shape[:2]
+    i0 = np.clip(np.floor(x[:, 1]).astype(int), 0, gh - 2)
+    j0 = np.clip(np.floor(x[:, 0]).astype(int), 0, gw - 2)
+    fy, fx = (x[:, 1] - i0)[:, None], (x[:, 0] - j0)[:, None]
+    return ((1 - fy) * ((1 - fx) * g[i0, j0] + fx * g[i0, j0 + 1])
+            + fy * ((1 - fx) * g[i0 + 1, j0] + fx * g[i0 + 1, j0 + 1]))
+
+
+def _reference_bar_centres(n, off):
+    mid = off.mean(-1)
+    det = n[:, 0, 0] * n[:, 1, 1] - n[:, 0, 1] * n[:, 1, 0]
+    det = np.where(np.abs(det) < 1e-9, 1e-9, det)
+    xc = np.stack([(mid[:, 0] * n[:, 1, 1] - mid[:, 1] * n[:, 0, 1]) / det,
+                   (n[:, 0, 0] * mid[:, 1] - n[:, 1, 0] * mid[:, 0]) / det], -1)
+    alpha = np.arctan2(n[..., 0], -n[..., 1])
+    a_mean = np.angle(np.exp(4j * alpha).sum(1)) / 4
+    return xc, np.stack([np.cos(a_mean), np.sin(a_mean)], -1), \
+        np.abs(quarter_diff(alpha[:, 0], alpha[:, 1])), det
+
+
+def _reference_arm_lengths(half_px, half, found, cont):
+    fin = lambda x: np.where(np.isfinite(x), x, 0.0)  # noqa: E731
+    hmed = fin(_reference_median_rows(np.where(found, half_px, np.nan)))
+    agree = found & (np.abs(half_px - hmed[:, None]) <= 0.12 * hmed[:, None] + 1.5)
+    hraw = fin(_reference_median_rows(np.where(found, half, np.nan)))
+    return hmed, agree.sum(1), (agree | cont).sum(1), np.where(found, half, hraw[:, None])
+
+
+def _reference_pass_scales(d1, d2, cnt, ssr, det, off, inflation, r_cap, ratio_min):
+    fin = lambda x, v: np.where(np.isfinite(x), x, v)  # noqa: E731
+    scale = np.sqrt(np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]))
+    n_in = cnt.sum((1, 2))
+    resid = np.sqrt(ssr / np.maximum(n_in, 1)) * scale
+    var_mid = 0.25 * (resid[:, None] / scale[:, None]) ** 2 * (1 / np.maximum(cnt[..., 0], 1)
+                                                              + 1 / np.maximum(cnt[..., 1], 1))
+    sigma = np.sqrt(var_mid.mean(1) / np.maximum(np.abs(det), 0.5)) * scale
+    sigma = np.hypot(inflation * sigma, 0.005)
+    width = (off[..., 0] - off[..., 1]).mean(1) * scale
+    r_max = np.minimum(r_cap, 0.6 * width / ratio_min)
+    width = fin(width, 0.0)
+    r_min = 0.5 * width + 1.0
+    return scale, resid, sigma, width, r_min, fin(np.maximum(r_max, r_min + 1.0), 2.0), n_in
+
+
+def _reference_pass_checks(uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_agree,
+                           n_ends, T, shape, max_resid, perp_max, min_frac, w_range, l_range,
+                           r_range, margin):
+    frac = n_in / (8 * T)
+    ok = (frac >= min_frac) & (cnt.min((1, 2)) >= 3) & (resid <= max_resid) & (perp <= perp_max)
+    wf = off[..., 0] - off[..., 1]
+    wr = wf[:, 0] / np.where(wf[:, 1] == 0, 1e-9, wf[:, 1])
+    ok &= (wr > 0.8) & (wr < 1.25)
+    ok &= (n_agree >= 3) | ((n_agree == 2) & (n_ends == 4))
+    length = 2 * hmed
+    ok &= (width >= 0.8 * w_range[0]) & (width <= 1.2 * w_range[1])
+    ok &= (length >= l_range[0]) & (length <= l_range[1])
+    ratio = width / np.maximum(length, 1e-9)
+    ok &= (ratio >= r_range[0]) & (ratio <= r_range[1])
+    ang = theta[:, None] + _Q * np.arange(4)[None]
+    D2 = np.stack([np.cos(ang), np.sin(ang)], -1)
+    ok &= _inside(uv[:, None, :] + (reach[..., None] + margin) * D2, shape).all(1)
+    ok &= np.isfinite(uv).all(1)
+    return ok, frac * n_ends / 4
+
+
+def _kernel_case(seed=40):
+    """A rendered frame with a lens and distractors, its candidates perturbed (some far off)."""
+    rng, cams = _cams(seed, n=1, distortion=True)
+    cam = cams[0]
+    fr = random_frame(rng, cam, polarity="dark", n_touching=2, noise_sigma=2.0, blur_px=0.8)
+    cfg = DetectorConfig.for_camera(cam, 0.20, 0.04, polarity="dark")
+    cand = _cand.find_candidates(255 - fr.image, cfg)
+    k = len(cand)
+    c = cand.centre + rng.normal(0, 0.7, (k, 2))
+    c[0] = [-3.0, 5.0]  # partly outside the image
+    phi = cand.phi + rng.normal(0, 0.03, k)
+    W = np.clip(cand.width, *cfg.width_px)
+    L = np.clip(cand.length, *cfg.arm_length_px)
+    return fr.image, cam, cfg, c, phi, W, L
+
+
+def test_kernels_edge_points_and_bar_fits_match_numpy():
+    img, cam, cfg, c, phi, W, L = _kernel_case()
+    assert len(c) >= 5
+    S = min(int(np.ceil((0.9 * W + 2.5).max() / 0.4)) + 1, 25)
+    got = _dk.edge_points(img, -1.0, c, phi, W, L, 10, S, 35.0)
+    ref = _reference_edge_points(img, -1.0, c, phi, W, L, 10, S, 35.0)
+    assert np.array_equal(got[1], ref[1]) and 0 < got[1].mean() < 1
+    assert np.abs(got[0] - ref[0]).max() < 1e-9
+    np.testing.assert_allclose(got[2:], ref[2:], atol=1e-9)
+    X = FitSpace(cam).to_fit(got[0].reshape(-1, 2)).reshape(got[0].shape)
+    fk, fr_ = _dk.fit_bars(X, got[1]), _reference_fit_bars(X, got[1])
+    for a, b in zip(fk, fr_):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    bk, br = _dk.bar_centres(fk[0], fk[1]), _reference_bar_centres(fk[0], fk[1])
+    for a, b in zip(bk, br):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    rng = np.random.default_rng(4)
+    d1, d2 = rng.normal(0, 1, (2, len(c), 2))
+    d1[1] = 0.0  # a degenerate candidate: scale 0
+    args = (d1, d2, fk[2], fk[3], bk[3], fk[1], 2.5, 0.6 * cfg.arm_length_px[1], cfg.width_ratio[0])
+    with np.errstate(all="ignore"):
+        for a, b in zip(_dk.pass_scales(*args), _reference_pass_scales(*args)):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+
+
+def test_kernel_checks_match_numpy(monkeypatch):
+    """pass_checks on the arguments of real refinement passes, and on perturbed copies."""
+    from ceilnav.detect.refine import refine
+
+    img, cam, cfg, *_ = _kernel_case(42)
+    seen = []
+    kernel = _dk.pass_checks
+    monkeypatch.setattr(_dk, "pass_checks", lambda *a: (seen.append(a), kernel(*a))[1])
+    refine(img, -1.0, _cand.find_candidates(255 - img, cfg), cfg, FitSpace(cam))
+    rng = np.random.default_rng(5)
+    n_ok = n_all = 0
+    for args in seen:
+        for scale in (None, 0.97, 1.03):
+            a = list(args)
+            if scale is not None:  # move width, residual and perpendicularity across their limits
+                a[8] = a[8] * scale
+                a[5] = rng.uniform(0.0, 0.6, len(a[5]))  # limit 0.4
+                a[6] = rng.uniform(0.0, 0.1, len(a[6]))  # limit 0.07
+                a[0] = a[0].copy()
+                a[0][0] = np.nan
+            ok_k, score_k = kernel(*a)
+            ok_r, score_r = _reference_pass_checks(*a)
+            assert np.array_equal(ok_k, ok_r)
+            np.testing.assert_allclose(score_k, score_r, atol=1e-12)
+            n_ok, n_all = n_ok + int(ok_k.sum()), n_all + len(ok_k)
+    assert 0 < n_ok < n_all
+
+
+def test_kernels_tips_blobs_and_table_match_numpy():
+    img, cam, cfg, c, phi, W, L = _kernel_case(41)
+    rng = np.random.default_rng(3)
+    r_min = 0.5 * W + 1.0
+    r_max = np.maximum(0.6 * L * rng.uniform(0.8, 1.6, len(L)), r_min + 1.0)
+    thr = -rng.uniform(80, 160, len(c))
+    R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 64)
+    got = _dk.tip_profiles(img, -1.0, c, phi, r_min, r_max, R, thr)
+    ref = _reference_tip_profiles(img, -1.0, c, phi, r_min, r_max, R, thr)
+    assert np.array_equal(got[1], ref[1]) and np.array_equal(got[2], ref[2]) and got[1].any()
+    np.testing.assert_allclose(got[0], ref[0], atol=1e-9)
+    ang = phi[:, None] + _Q * np.arange(4)[None]
+    np.testing.assert_allclose(got[3], c[:, None] + got[0][..., None]
+                               * np.stack([np.cos(ang), np.sin(ang)], -1), atol=1e-9)
+    half_px = got[0] * rng.uniform(0.8, 1.2, got[0].shape)
+    found = got[1] & (rng.random(got[1].shape) < 0.8)
+    found[0] = False  # no tip at all
+    arms = _dk.arm_lengths(half_px, got[0], found, got[2])
+    for a, b in zip(arms, _reference_arm_lengths(half_px, got[0], found, got[2])):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    # sampling: inside, on and beyond the border, NaN
+    pts = np.r_[rng.uniform(-5, 650, (500, 2)), [[np.nan, 3.0], [639.0, 479.0]]]
+    np.testing.assert_allclose(_dk.sample_bilinear(img, pts), _reference_sample(img, pts), atol=1e-9)
+    # the fit-space table (built by mrcal) and its interpolation
+    fs = FitSpace(cam)
+    q = np.r_[rng.uniform(-3, 645, (500, 2)), [[np.nan, 10.0]]]
+    np.testing.assert_allclose(fs.to_fit(q), _reference_table_bilinear(fs._lut, q, LUT_STEP),
+                               atol=1e-9)
+    # blob estimates, on the candidate search's own blobs
+    mask = (255 - img > 120).astype(np.uint8)
+    n_blobs = 0
+    for roi, x, y in _cand._blobs(mask, 30.0, 5.0):
+        dt = _cand._dist(roi)
+        np.testing.assert_allclose(_dk.blob_estimate(roi, dt), _reference_blob_estimate(roi, dt),
+                                   atol=1e-9)
+        n_blobs += 1
+    assert n_blobs >= 3

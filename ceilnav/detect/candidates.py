@@ -1,7 +1,7 @@
 """Cross candidates: where a cross may be, roughly (centre, arm angle, width, length).
 
 On an image where the markers are bright (a dark-polarity image is inverted first), reduced by
-``config.scale``:
+``config.scale`` (box average):
 
 1. white top-hat ``I - open(I, K)`` with a square K of 1.5 x the widest arm + 1: no cross fits
    in it (a cross at 45 degrees holds a square of sqrt(2) W at its centre), so crosses, lines and
@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ceilnav import _detect_kernels as _k
 from ceilnav.detect.config import DetectorConfig
 
 
@@ -67,8 +68,7 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
     s = config.scale
     img = bright
     if s > 1:
-        h, w = bright.shape
-        img = cv2.resize(bright, (w // s, h // s), interpolation=cv2.INTER_AREA)
+        img = _reduce(bright, s)
     Lmin, Lmax = config.arm_length_px[0] / s, config.arm_length_px[1] / s
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
     rlo, rhi = config.width_ratio
@@ -188,6 +188,19 @@ def _blobs(mask: np.ndarray, a_lo: float, side_lo: float):
             yield roi, x, y
 
 
+def _reduce(img: np.ndarray, s: int) -> np.ndarray:
+    """img reduced by an integer factor s (box average, INTER_AREA): by halvings when s is a power
+    of 2 (OpenCV's fast path; the rounding of each step differs by at most one grey level from a
+    single s x s average, 6 times faster at s = 4)."""
+    h, w = img.shape
+    if s & (s - 1) == 0 and h % s == 0 and w % s == 0:
+        while s > 1:
+            h, w, s = h // 2, w // 2, s // 2
+            img = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+        return img
+    return cv2.resize(img, (w // s, h // s), interpolation=cv2.INTER_AREA)
+
+
 def _dist(m: np.ndarray) -> np.ndarray:
     """Euclidean distance (5x5 mask) of each pixel of a 0/1 mask to the nearest 0 outside it."""
     p = cv2.copyMakeBorder(m, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
@@ -199,21 +212,11 @@ def _rect(k: int) -> np.ndarray:
 
 
 def _estimate(roi: np.ndarray, dt: np.ndarray, x0: int, y0: int):
-    """(cx, cy, phi, W, L) of a blob given as a 0/1 ROI at offset (x0, y0), dt its distances."""
-    ys, xs = np.nonzero(roi)
-    # centre: the deepest point of the blob (a cross's centre is 0.71 W from the background, its
-    # arms 0.5 W), robust to an arm trimmed by a panel or a cable stub, unlike the centroid
-    top = dt >= dt.max() - 0.5
-    ty, tx = np.nonzero(top)
-    cx, cy = tx.mean(), ty.mean()
-    dx, dy = xs - cx, ys - cy
-    # sum of r^2 exp(4i phi) = sum (dx + i dy)^4 / r^2, in real arithmetic
-    a, b = dx * dx - dy * dy, 2 * dx * dy  # r^2 cos 2phi, r^2 sin 2phi
-    r2 = np.maximum(dx * dx + dy * dy, 1e-12)
-    phi = (np.arctan2(np.sum(2 * a * b / r2), np.sum((a * a - b * b) / r2)) / 4) % (np.pi / 2)
-    c, s = np.cos(phi), np.sin(phi)
-    u, v = np.abs(c * dx + s * dy), np.abs(-s * dx + c * dy)
-    L = float(np.max(np.maximum(u, v))) * 2 + 1
-    A = float(len(xs))
-    W = L - np.sqrt(max(L * L - A, 0.0))
+    """(cx, cy, phi, W, L) of a blob given as a 0/1 ROI at offset (x0, y0), dt its distances.
+
+    The centre is the deepest point of the blob (a cross's centre is 0.71 W from the background,
+    its arms 0.5 W), robust to an arm trimmed by a panel or a cable stub, unlike the centroid
+    (``ceilnav._detect_kernels.blob_estimate``).
+    """
+    cx, cy, phi, W, L = _k.blob_estimate(roi, dt)
     return cx + x0, cy + y0, phi, W, L

@@ -25,6 +25,8 @@ from __future__ import annotations
 import mrcal
 import numpy as np
 
+from ceilnav import _detect_kernels as _k
+
 
 _LUT_CACHE: dict = {}
 LUT_STEP = 4  # pixels between exact mrcal unprojections; bilinear in between (error < 1e-3 px)
@@ -34,7 +36,7 @@ class FitSpace:
     """Maps between raw pixels and the fit space (identity without a camera).
 
     Raw -> fit uses a table of exact mrcal unprojections every LUT_STEP pixels (built once per
-    lens, cached) with bilinear interpolation; the lens mapping is smooth enough that this is
+    lens, cached) with bilinear interpolation (``ceilnav._detect_kernels.table_bilinear``); the lens mapping is smooth enough that this is
     exact to well under a thousandth of a pixel. Fit -> raw is mrcal.project (closed form).
     """
 
@@ -57,14 +59,7 @@ class FitSpace:
         q = np.asarray(q, float).reshape(-1, 2)
         if self.camera is None:
             return q.copy()
-        g = self._lut
-        x = np.nan_to_num(q / LUT_STEP, nan=0.0)
-        gh, gw = g.shape[:2]
-        i0 = np.clip(np.floor(x[:, 1]).astype(int), 0, gh - 2)
-        j0 = np.clip(np.floor(x[:, 0]).astype(int), 0, gw - 2)
-        fy, fx = (x[:, 1] - i0)[:, None], (x[:, 0] - j0)[:, None]
-        return ((1 - fy) * ((1 - fx) * g[i0, j0] + fx * g[i0, j0 + 1])
-                + fy * ((1 - fx) * g[i0 + 1, j0] + fx * g[i0 + 1, j0 + 1]))
+        return _k.table_bilinear(self._lut, np.ascontiguousarray(q), float(LUT_STEP))
 
     def to_raw(self, p: np.ndarray) -> np.ndarray:
         """(N, 2) fit space -> (N, 2) raw pixels."""

@@ -1,0 +1,581 @@
+"""Compiled per-candidate inner loops of the cross detector's refinement (numba, ``cache=True``).
+
+A frame has a handful of candidates; written as numpy calls on small arrays, a refinement pass cost
+about 150 calls (~1.7 ms) whatever their number. These kernels are the same formulas as loops,
+compiled. Their numpy specifications are the ``_reference_*`` functions in tests/test_detect.py,
+which checks that they agree to 1e-9 px:
+
+=====================  ==============================================================================
+kernel                  what
+=====================  ==============================================================================
+``sample_bilinear``     bilinear grey levels at points, the border replicated (cv2 BORDER_REPLICATE)
+``edge_points``         side-edge profiles of every candidate: 50 % crossing, contrast, median gate
+``fit_bars``            each bar as two parallel lines, 3 robust passes (3 sigma_MAD), refine.py step 2
+``tip_profiles``        the 50 % crossing along each arm's midline (half-lengths) and runs without a tip
+``blob_estimate``       a candidate blob's centre, arm angle, width and length (candidates.py)
+``table_bilinear``      bilinear interpolation in a table (fitspace.py's raw -> fit table, from mrcal)
+``bar_centres``         the centre, bar perpendicularity and arm direction from the two bars
+``arm_lengths``         the median half-length and which tips agree with it
+``pass_scales``         raw px per fit unit, residual, sigma, width and the tip-profile range
+``pass_checks``         the checks that a candidate is a cross, and its score
+=====================  ==============================================================================
+
+No lens model here: raw pixels -> fit space stays ``ceilnav.detect.fitspace`` (mrcal), called
+between ``edge_points`` and ``fit_bars``. Arrays: K candidates, 4 arms (direction phi + a pi/2),
+2 sides (+ then -, normal n = (-sin, cos) of the arm), T profiles per side, S samples per profile.
+
+``error_model="numpy"``: a division by zero gives inf or NaN as in the numpy forms, not an
+exception. Compiled code is cached in ``__pycache__`` beside this file (NUMBA_CACHE_DIR moves it); a first
+use with an empty cache compiles for a few seconds, later processes load it (``warm_up``).
+
+Example:
+    >>> import numpy as np
+    >>> img = np.arange(12, dtype=np.uint8).reshape(3, 4)
+    >>> sample_bilinear(img, np.array([[1.5, 1.0], [-3.0, 0.0]])).tolist()   # (x, y)
+    [5.5, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+_QUARTER = math.pi / 2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _bilinear(img, x, y):
+    h, w = img.shape
+    if not (x == x):  # NaN: sample far outside (the border pixel, as the old remap did)
+        x = -10.0
+    if not (y == y):
+        y = -10.0
+    x = min(max(x, 0.0), w - 1.0)
+    y = min(max(y, 0.0), h - 1.0)
+    j, i = min(int(x), w - 2), min(int(y), h - 2)
+    fx, fy = x - j, y - i
+    a = (1.0 - fx) * img[i, j] + fx * img[i, j + 1]
+    b = (1.0 - fx) * img[i + 1, j] + fx * img[i + 1, j + 1]
+    return (1.0 - fy) * a + fy * b
+
+
+@numba.njit(cache=True, error_model="numpy")
+def sample_bilinear(img, pts):
+    """(N,) bilinear samples of a 2-D uint8 image (h >= 2, w >= 2) at points pts (N, 2) = (x, y).
+
+    Outside the image the border is replicated (the point clamped to the image); NaN counts as
+    outside. Exact float arithmetic (cv2.remap rounds the weights to 1/32 and the result to uint8).
+    """
+    n = pts.shape[0]
+    out = np.empty(n)
+    for k in range(n):
+        out[k] = _bilinear(img, pts[k, 0], pts[k, 1])
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _inside(x, y, w, h):
+    return x >= 0.0 and x <= w - 1.0 and y >= 0.0 and y <= h - 1.0
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _crossing(f, n, thr):
+    """(index as float, found) of the first fall of f[:n] below thr, linearly interpolated."""
+    i = 0
+    while i < n and not (f[i] < thr):
+        i += 1
+    found = 0 < i < n
+    if i >= n:
+        i = 0
+    i = max(i, 1)
+    f1, f2 = f[i - 1], f[i]
+    den = f1 - f2
+    if abs(den) < 1e-6:
+        den = 1e-6
+    frac = min(max((f1 - thr) / den, 0.0), 1.0)
+    return i - 1 + frac, found
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _lower_median(buf, n):
+    """Lower median of buf[:n] (NaN if n == 0): the sorted value at (n - 1) // 2."""
+    if n == 0:
+        return np.nan
+    s = np.sort(buf[:n])
+    return s[(n - 1) // 2]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
+    """Side-edge points of every candidate (refine.py step 1).
+
+    c (K, 2), phi, W, L (K,): centre, arm angle, width, length (raw px); T profiles per side, S
+    samples per profile. Per candidate: margin ``m = 1.5 + 0.15 W``, profile positions t from
+    ``W/2 + m`` to ``max(L/2 - m, W/2 + m + 1)``, offsets s from ``-W/2 + 0.5`` over
+    ``0.9 W + 2.5`` from the expected edge along the outward normal; f = sign * bilinear samples;
+    inner/outer levels: means of the first/last 3 samples; edge at the 50 % crossing. An edge is
+    valid when crossed (not at the first sample), with contrast >= min_contrast, both profile ends
+    inside the image, and within max(1.5, 0.2 W) of the lower median of its side of its arm.
+
+    Returns E (K, 4, 2, T, 2) raw edge points, valid (K, 4, 2, T) bool, and the lower medians over
+    the valid profiles of the inner and outer levels (K,) (NaN without any).
+    """
+    K = c.shape[0]
+    h, w = img.shape
+    E = np.empty((K, 4, 2, T, 2))
+    valid = np.zeros((K, 4, 2, T), np.bool_)
+    lin = np.empty(K)
+    lout = np.empty(K)
+    f = np.empty(S)
+    se = np.empty(T)
+    buf = np.empty(T)
+    inn = np.empty(8 * T)
+    outr = np.empty(8 * T)
+    inner_k = np.empty((4, 2, T))
+    outer_k = np.empty((4, 2, T))
+    for k in range(K):
+        Wk = W[k]
+        m = 1.5 + 0.15 * Wk
+        t0 = Wk / 2 + m
+        t1 = max(L[k] / 2 - m, Wk / 2 + m + 1.0)
+        s_len = 0.9 * Wk + 2.5
+        s0 = -0.5 * Wk + 0.5
+        step = s_len / (S - 1)
+        gate = max(1.5, 0.2 * Wk)
+        for a in range(4):
+            ang = phi[k] + _QUARTER * a
+            dx, dy = math.cos(ang), math.sin(ang)
+            nx, ny = -dy, dx
+            for sd in range(2):
+                side = 1.0 if sd == 0 else -1.0
+                ox, oy = side * nx, side * ny
+                for j in range(T):
+                    t = t0 + (t1 - t0) * (j / (T - 1))
+                    bx = c[k, 0] + t * dx + side * (Wk / 2) * nx
+                    by = c[k, 1] + t * dy + side * (Wk / 2) * ny
+                    for i in range(S):
+                        s = s0 + s_len * (i / (S - 1))
+                        f[i] = sign * _bilinear(img, bx + s * ox, by + s * oy)
+                    inner = (f[0] + f[1] + f[2]) / 3.0
+                    outer = (f[S - 3] + f[S - 2] + f[S - 1]) / 3.0
+                    idx, found = _crossing(f, S, 0.5 * (inner + outer))
+                    ok = (found and inner - outer >= min_contrast
+                          and _inside(bx + s0 * ox, by + s0 * oy, w, h)
+                          and _inside(bx + (s0 + s_len) * ox, by + (s0 + s_len) * oy, w, h))
+                    se[j] = s0 + idx * step
+                    valid[k, a, sd, j] = ok
+                    inner_k[a, sd, j] = inner
+                    outer_k[a, sd, j] = outer
+                    E[k, a, sd, j, 0] = bx + se[j] * ox
+                    E[k, a, sd, j, 1] = by + se[j] * oy
+                nb = 0
+                for j in range(T):
+                    if valid[k, a, sd, j]:
+                        buf[nb] = se[j]
+                        nb += 1
+                med = _lower_median(buf, nb)
+                for j in range(T):
+                    if valid[k, a, sd, j] and not (abs(se[j] - med) <= gate):
+                        valid[k, a, sd, j] = False
+        nv = 0
+        for a in range(4):
+            for sd in range(2):
+                for j in range(T):
+                    if valid[k, a, sd, j]:
+                        inn[nv] = inner_k[a, sd, j]
+                        outr[nv] = outer_k[a, sd, j]
+                        nv += 1
+        lin[k] = _lower_median(inn, nv)
+        lout[k] = _lower_median(outr, nv)
+    return E, valid, lin, lout
+
+
+@numba.njit(cache=True, error_model="numpy")
+def fit_bars(X, valid):
+    """Each bar of each candidate as two parallel lines in fit space (refine.py step 2).
+
+    X (K, 4, 2, T, 2) edge points in fit space, valid (K, 4, 2, T). Bar b holds arms b and b + 2;
+    its line + is arm b side + and arm b + 2 side -, its line - the other two. Per bar: common
+    normal n = minor axis of the scatter pooled about each line's mean (closed form), offsets
+    ``off = n . mean`` with n oriented so that off+ >= off-; two reweighting rounds keep the points
+    with |r| < max(3 sigma_MAD, 0.15) (sigma_MAD = 1.4826 x lower median |r| over the candidate's
+    points of the round before; a bar that would keep under a quarter of its points uses its own).
+
+    Returns n (K, 2, 2), off (K, 2, 2), cnt (K, 2, 2) inlier counts per line, and per candidate
+    sum of r^2 over the inliers (K,).
+    """
+    K, T = X.shape[0], X.shape[3]
+    M = 2 * T
+    n_out = np.empty((K, 2, 2))
+    off_out = np.empty((K, 2, 2))
+    cnt_out = np.empty((K, 2, 2))
+    ssr = np.empty(K)
+    G = np.zeros((2, 2, M, 2))
+    V = np.zeros((2, 2, M), np.bool_)
+    w = np.zeros((2, 2, M))
+    r = np.zeros((2, 2, M))
+    buf = np.empty(4 * M)
+    bufb = np.empty(2 * M)
+    nb_ = np.empty((2, 2))
+    off = np.empty((2, 2))
+    mx, my = np.empty(2), np.empty(2)
+    for k in range(K):
+        for b in range(2):
+            for ln in range(2):
+                for hh in range(2):
+                    a = b + 2 * hh
+                    sd = hh if ln == 0 else 1 - hh
+                    for j in range(T):
+                        i = hh * T + j
+                        v = valid[k, a, sd, j]
+                        V[b, ln, i] = v
+                        w[b, ln, i] = 1.0 if v else 0.0
+                        G[b, ln, i, 0] = X[k, a, sd, j, 0] if v else 0.0
+                        G[b, ln, i, 1] = X[k, a, sd, j, 1] if v else 0.0
+        for it in range(3):
+            for b in range(2):
+                c00 = c01 = c11 = 0.0
+                for ln in range(2):
+                    cnt = sx = sy = 0.0
+                    for i in range(M):
+                        cnt += w[b, ln, i]
+                        sx += w[b, ln, i] * G[b, ln, i, 0]
+                        sy += w[b, ln, i] * G[b, ln, i, 1]
+                    d = max(cnt, 1.0)
+                    mx[ln], my[ln] = sx / d, sy / d
+                    for i in range(M):
+                        ex, ey = G[b, ln, i, 0] - mx[ln], G[b, ln, i, 1] - my[ln]
+                        c00 += w[b, ln, i] * ex * ex
+                        c01 += w[b, ln, i] * ex * ey
+                        c11 += w[b, ln, i] * ey * ey
+                am = 0.5 * math.atan2(2 * c01, c00 - c11)
+                nx, ny = -math.sin(am), math.cos(am)
+                o0, o1 = nx * mx[0] + ny * my[0], nx * mx[1] + ny * my[1]
+                if o0 < o1:
+                    nx, ny, o0, o1 = -nx, -ny, -o0, -o1
+                nb_[b, 0], nb_[b, 1] = nx, ny
+                off[b, 0], off[b, 1] = o0, o1
+                for ln in range(2):
+                    for i in range(M):
+                        r[b, ln, i] = nx * G[b, ln, i, 0] + ny * G[b, ln, i, 1] - off[b, ln]
+            if it == 2:
+                break
+            na = 0
+            for b in range(2):
+                for ln in range(2):
+                    for i in range(M):
+                        if w[b, ln, i] > 0:
+                            buf[na] = abs(r[b, ln, i])
+                            na += 1
+            mad = 1.4826 * _lower_median(buf, na)
+            thr_all = max(3 * (mad if math.isfinite(mad) else 1.0), 0.15)
+            for b in range(2):
+                nbar = 0
+                nv = 0
+                kept = 0
+                for ln in range(2):
+                    for i in range(M):
+                        if w[b, ln, i] > 0:
+                            bufb[nbar] = abs(r[b, ln, i])
+                            nbar += 1
+                        if V[b, ln, i]:
+                            nv += 1
+                            if abs(r[b, ln, i]) < thr_all:
+                                kept += 1
+                thr = thr_all
+                if kept < 0.25 * max(nv, 1):
+                    mb = 1.4826 * _lower_median(bufb, nbar)
+                    thr = max(3 * (mb if math.isfinite(mb) else 1.0), 0.15)
+                for ln in range(2):
+                    for i in range(M):
+                        w[b, ln, i] = 1.0 if (V[b, ln, i] and abs(r[b, ln, i]) < thr) else 0.0
+        s2 = 0.0
+        for b in range(2):
+            n_out[k, b, 0], n_out[k, b, 1] = nb_[b, 0], nb_[b, 1]
+            for ln in range(2):
+                off_out[k, b, ln] = off[b, ln]
+                cnt = 0.0
+                for i in range(M):
+                    cnt += w[b, ln, i]
+                    s2 += w[b, ln, i] * r[b, ln, i] * r[b, ln, i]
+                cnt_out[k, b, ln] = cnt
+        ssr[k] = s2
+    return n_out, off_out, cnt_out, ssr
+
+
+@numba.njit(cache=True, error_model="numpy")
+def tip_profiles(img, sign, uv, theta, r_min, r_max, R, thr):
+    """Half-lengths along each arm's midline (refine.py step 3).
+
+    uv (K, 2) centre, theta (K,) arm angle (arm a along theta + a pi/2), R samples from r_min to
+    r_max (K,) along each arm, f = sign * bilinear samples; the half-length is the 50 % crossing
+    of thr (K,). Returns half (K, 4), found (K, 4) (crossed, not at the first sample, tip inside
+    the image), cont (K, 4): never below thr out to r_max, the last sample inside the image, and
+    the tips uv + half (cos, sin)(theta + a pi/2) (K, 4, 2).
+    """
+    K = uv.shape[0]
+    h, w = img.shape
+    half = np.empty((K, 4))
+    found = np.zeros((K, 4), np.bool_)
+    cont = np.zeros((K, 4), np.bool_)
+    tip = np.empty((K, 4, 2))
+    f = np.empty(R)
+    for k in range(K):
+        for a in range(4):
+            ang = theta[k] + _QUARTER * a
+            dx, dy = math.cos(ang), math.sin(ang)
+            below = False
+            for i in range(R):
+                rr = r_min[k] + (r_max[k] - r_min[k]) * (i / (R - 1))
+                f[i] = sign * _bilinear(img, uv[k, 0] + rr * dx, uv[k, 1] + rr * dy)
+                if f[i] < thr[k]:
+                    below = True
+            ti, fd = _crossing(f, R, thr[k])
+            hk = r_min[k] + ti * ((r_max[k] - r_min[k]) / (R - 1))
+            half[k, a] = hk
+            tip[k, a, 0], tip[k, a, 1] = uv[k, 0] + hk * dx, uv[k, 1] + hk * dy
+            found[k, a] = fd and _inside(uv[k, 0] + hk * dx, uv[k, 1] + hk * dy, w, h)
+            cont[k, a] = (not below) and _inside(uv[k, 0] + r_max[k] * dx, uv[k, 1] + r_max[k] * dy,
+                                                 w, h)
+    return half, found, cont, tip
+
+
+@numba.njit(cache=True, error_model="numpy")
+def blob_estimate(roi, dt):
+    """(cx, cy, phi, W, L) of a blob given as a 0/1 uint8 ROI (h, w) with its distances dt (h, w).
+
+    candidates.py: the centre is the mean of the pixels at most 0.5 deeper than the deepest; the
+    arm angle ``phi = arg(sum over the blob of (dx + i dy)^4 / r^2) / 4`` modulo pi/2 (weights r^2
+    on exp(4i phi)); ``L = 2 max(max(|u|, |v|)) + 1`` in the arm frame; W from the area
+    ``A = 2 L W - W^2``, i.e. ``W = L - sqrt(max(L^2 - A, 0))``. ROI coordinates.
+    """
+    h, w = roi.shape
+    dmax = -np.inf
+    for i in range(h):
+        for j in range(w):
+            if dt[i, j] > dmax:
+                dmax = dt[i, j]
+    lim = dmax - 0.5
+    sx = sy = 0.0
+    nt = 0
+    for i in range(h):
+        for j in range(w):
+            if dt[i, j] >= lim:
+                sx += j
+                sy += i
+                nt += 1
+    cx, cy = sx / nt, sy / nt
+    sa = sb = 0.0
+    na = 0
+    for i in range(h):
+        for j in range(w):
+            if roi[i, j]:
+                dx, dy = j - cx, i - cy
+                a, b = dx * dx - dy * dy, 2 * dx * dy  # r^2 cos 2phi, r^2 sin 2phi
+                r2 = max(dx * dx + dy * dy, 1e-12)
+                sa += (a * a - b * b) / r2
+                sb += 2 * a * b / r2
+                na += 1
+    phi = (math.atan2(sb, sa) / 4) % _QUARTER
+    c, s = math.cos(phi), math.sin(phi)
+    ext = 0.0
+    for i in range(h):
+        for j in range(w):
+            if roi[i, j]:
+                dx, dy = j - cx, i - cy
+                ext = max(ext, abs(c * dx + s * dy), abs(-s * dx + c * dy))
+    L = ext * 2 + 1
+    W = L - math.sqrt(max(L * L - na, 0.0))
+    return cx, cy, phi, W, L
+
+
+@numba.njit(cache=True, error_model="numpy")
+def table_bilinear(g, q, step):
+    """(N, 2) bilinear interpolation of a table g (gh, gw, 2) sampled every ``step`` pixels, at
+    raw pixels q (N, 2) = (x, y); a NaN coordinate counts as 0, beyond the table the last cell
+    extrapolates. The table's values are whatever the caller computed (fitspace.py: mrcal's
+    unprojection into the fit space); nothing here knows about lenses."""
+    gh, gw = g.shape[0], g.shape[1]
+    n = q.shape[0]
+    out = np.empty((n, 2))
+    for k in range(n):
+        x, y = q[k, 0] / step, q[k, 1] / step
+        if not (x == x):
+            x = 0.0
+        if not (y == y):
+            y = 0.0
+        i0 = int(min(max(math.floor(y), 0.0), gh - 2.0))
+        j0 = int(min(max(math.floor(x), 0.0), gw - 2.0))
+        fy, fx = y - i0, x - j0
+        for d in range(2):
+            out[k, d] = ((1 - fy) * ((1 - fx) * g[i0, j0, d] + fx * g[i0, j0 + 1, d])
+                         + fy * ((1 - fx) * g[i0 + 1, j0, d] + fx * g[i0 + 1, j0 + 1, d]))
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def bar_centres(n, off):
+    """Centre and arm directions of each candidate from its two fitted bars (refine.py step 2).
+
+    n (K, 2, 2) unit normals, off (K, 2, 2) line offsets (+, -) per bar. Midline of bar b:
+    ``n_b . x = (off_b+ + off_b-) / 2``; the centre xc solves the two (the determinant
+    ``det = n_0 x n_1`` kept away from 0 by 1e-9); bar directions ``alpha_b = atan2(n_b0, -n_b1)``;
+    ``perp = |quarter_diff(alpha_0, alpha_1)|``; the arm direction ``u1`` at the four-fold circular
+    mean of the alphas. Returns xc (K, 2), u1 (K, 2), perp (K,), det (K,).
+    """
+    K = n.shape[0]
+    xc = np.empty((K, 2))
+    u1 = np.empty((K, 2))
+    perp = np.empty(K)
+    det_out = np.empty(K)
+    for k in range(K):
+        m0 = 0.5 * (off[k, 0, 0] + off[k, 0, 1])
+        m1 = 0.5 * (off[k, 1, 0] + off[k, 1, 1])
+        det = n[k, 0, 0] * n[k, 1, 1] - n[k, 0, 1] * n[k, 1, 0]
+        if abs(det) < 1e-9:
+            det = 1e-9
+        det_out[k] = det
+        xc[k, 0] = (m0 * n[k, 1, 1] - m1 * n[k, 0, 1]) / det
+        xc[k, 1] = (n[k, 0, 0] * m1 - n[k, 1, 0] * m0) / det
+        a0 = math.atan2(n[k, 0, 0], -n[k, 0, 1])
+        a1 = math.atan2(n[k, 1, 0], -n[k, 1, 1])
+        d = a0 - a1
+        perp[k] = abs((d + _QUARTER / 2) % _QUARTER - _QUARTER / 2)
+        am = math.atan2(math.sin(4 * a0) + math.sin(4 * a1), math.cos(4 * a0) + math.cos(4 * a1)) / 4
+        u1[k, 0], u1[k, 1] = math.cos(am), math.sin(am)
+    return xc, u1, perp, det_out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def arm_lengths(half_px, half, found, cont):
+    """Which tips agree on the length (refine.py step 3).
+
+    half_px (K, 4) half-lengths compared in fit space (raw px units), half (K, 4) raw half-lengths,
+    found / cont (K, 4) from ``tip_profiles``. hmed: lower median of the found half_px (0 without
+    any); a tip agrees when found and ``|half_px - hmed| <= 0.12 hmed + 1.5``; reach: the raw
+    half-length, or where no tip was found the lower median of the found raw ones (0 without any).
+    Returns hmed (K,), n_agree (K,), n_ends (K,) arms that agree or continue, reach (K, 4).
+    """
+    K = half_px.shape[0]
+    hmed = np.empty(K)
+    n_agree = np.zeros(K, np.int64)
+    n_ends = np.zeros(K, np.int64)
+    reach = np.empty((K, 4))
+    b1, b2 = np.empty(4), np.empty(4)
+    for k in range(K):
+        nf = 0
+        for a in range(4):
+            if found[k, a]:
+                b1[nf], b2[nf] = half_px[k, a], half[k, a]
+                nf += 1
+        hm = _lower_median(b1, nf)
+        hr = _lower_median(b2, nf)
+        hm = hm if math.isfinite(hm) else 0.0
+        hr = hr if math.isfinite(hr) else 0.0
+        hmed[k] = hm
+        for a in range(4):
+            ag = found[k, a] and abs(half_px[k, a] - hm) <= 0.12 * hm + 1.5
+            n_agree[k] += ag
+            n_ends[k] += ag or cont[k, a]
+            reach[k, a] = half[k, a] if found[k, a] else hr
+    return hmed, n_agree, n_ends, reach
+
+
+@numba.njit(cache=True, error_model="numpy")
+def pass_scales(d1, d2, cnt, ssr, det, off, inflation, r_cap, ratio_min):
+    """Scale, residual, sigma, width and tip-profile range of each candidate (refine.py).
+
+    d1, d2 (K, 2): raw image directions of the two arms per fit-space unit; cnt (K, 2, 2) inliers
+    per line, ssr (K,) their sum of squared residuals, det (K,) from ``bar_centres``, off (K, 2, 2).
+    ``scale = sqrt|d1 x d2|`` (raw px per fit unit); ``resid = sqrt(ssr / n) scale``;
+    ``var_mid_b = resid_fit^2 / 4 (1/n_b+ + 1/n_b-)``; ``sigma = hypot(inflation sqrt(mean_b
+    var_mid_b / max(|det|, 0.5)) scale, 0.005)``; width = mean bar width x scale (non-finite: 0);
+    tips from ``r_min = W/2 + 1`` to ``r_max = max(min(r_cap, 0.6 W / ratio_min), r_min + 1)``
+    (non-finite: 2). Returns scale, resid, sigma, width, r_min, r_max, n_in (K,) each.
+    """
+    K = d1.shape[0]
+    scale = np.empty(K)
+    resid = np.empty(K)
+    sigma = np.empty(K)
+    width = np.empty(K)
+    r_min = np.empty(K)
+    r_max = np.empty(K)
+    n_in = np.empty(K)
+    for k in range(K):
+        sc = math.sqrt(abs(d1[k, 0] * d2[k, 1] - d1[k, 1] * d2[k, 0]))
+        n = cnt[k, 0, 0] + cnt[k, 0, 1] + cnt[k, 1, 0] + cnt[k, 1, 1]
+        rs = math.sqrt(ssr[k] / max(n, 1.0)) * sc
+        rf2 = (rs / sc) ** 2
+        vm = 0.0
+        for b in range(2):
+            vm += 0.25 * rf2 * (1 / max(cnt[k, b, 0], 1.0) + 1 / max(cnt[k, b, 1], 1.0))
+        sg = math.sqrt(vm / 2 / max(abs(det[k]), 0.5)) * sc
+        sigma[k] = math.hypot(inflation * sg, 0.005)
+        wd = 0.5 * ((off[k, 0, 0] - off[k, 0, 1]) + (off[k, 1, 0] - off[k, 1, 1])) * sc
+        rmax = min(r_cap, 0.6 * wd / ratio_min)
+        wd = wd if math.isfinite(wd) else 0.0
+        rmin = 0.5 * wd + 1.0
+        rmax = max(rmax, rmin + 1.0)
+        r_max[k] = rmax if math.isfinite(rmax) else 2.0
+        scale[k], resid[k], width[k], r_min[k], n_in[k] = sc, rs, wd, rmin, n
+    return scale, resid, sigma, width, r_min, r_max, n_in
+
+
+@numba.njit(cache=True, error_model="numpy")
+def pass_checks(uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_agree, n_ends, T,
+                shape, max_resid, perp_max, min_frac, w_range, l_range, r_range, margin):
+    """The checks that a refined candidate is a cross (refine.py), and its score.
+
+    ok when: inlier fraction ``n_in / 8T >= min_frac`` and every line has >= 3 inliers; resid <=
+    max_resid; perp <= perp_max; bar width ratio in (0.8, 1.25); >= 3 tips agree, or 2 with the
+    other two running on (n_ends == 4); width in [0.8, 1.2] x w_range; length ``2 hmed`` in
+    l_range; width / length in r_range; every tip ``uv + (reach + margin) u_a`` inside the image
+    (h, w) = shape; uv finite. score = fraction x n_ends / 4. Returns ok (K,), score (K,).
+    """
+    K = uv.shape[0]
+    h, w = shape
+    ok = np.zeros(K, np.bool_)
+    score = np.empty(K)
+    for k in range(K):
+        frac = n_in[k] / (8 * T)
+        score[k] = frac * n_ends[k] / 4
+        good = frac >= min_frac and min(cnt[k, 0, 0], cnt[k, 0, 1], cnt[k, 1, 0], cnt[k, 1, 1]) >= 3
+        good = good and resid[k] <= max_resid and perp[k] <= perp_max
+        w0, w1 = off[k, 0, 0] - off[k, 0, 1], off[k, 1, 0] - off[k, 1, 1]
+        wr = w0 / (1e-9 if w1 == 0 else w1)
+        good = good and 0.8 < wr < 1.25
+        good = good and (n_agree[k] >= 3 or (n_agree[k] == 2 and n_ends[k] == 4))
+        L = 2 * hmed[k]
+        good = good and 0.8 * w_range[0] <= width[k] <= 1.2 * w_range[1]
+        good = good and l_range[0] <= L <= l_range[1]
+        ratio = width[k] / max(L, 1e-9)
+        good = good and r_range[0] <= ratio <= r_range[1]
+        for a in range(4):
+            ang = theta[k] + _QUARTER * a
+            r = reach[k, a] + margin
+            good = good and _inside(uv[k, 0] + r * math.cos(ang), uv[k, 1] + r * math.sin(ang), w, h)
+        ok[k] = good and math.isfinite(uv[k, 0]) and math.isfinite(uv[k, 1])
+    return ok, score
+
+
+def warm_up():
+    """Compile (or load from the cache) every kernel with the argument types the detector uses."""
+    img = np.zeros((8, 8), np.uint8)
+    c, one = np.full((1, 2), 4.0), np.ones(1)
+    sample_bilinear(img, c)
+    E, valid, _, _ = edge_points(img, 1.0, c, one * 0.1, one * 2.0, one * 6.0, 4, 8, 1.0)
+    fit_bars(E, valid)
+    tip_profiles(img, 1.0, c, one * 0.1, one, one * 3.0, 4, one)
+    roi = np.ones((3, 3), np.uint8)
+    blob_estimate(roi, np.ones((3, 3), np.float32))
+    table_bilinear(np.zeros((3, 3, 2)), c, 4.0)
+    bar_centres(np.ones((1, 2, 2)), np.ones((1, 2, 2)))
+    h4, f4 = np.ones((1, 4)), np.ones((1, 4), np.bool_)
+    arm_lengths(h4, h4, f4, f4)
+    two, c22 = np.ones((1, 2)), np.ones((1, 2, 2))
+    pass_scales(two, two, c22, one, one, c22, 2.5, 10.0, 0.1)
+    rg = (1.0, 2.0)
+    pass_checks(two, one, h4, one, c22, one, one, c22, one, one, np.ones(1, np.int64),
+                np.ones(1, np.int64), 4, (8, 8), 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
