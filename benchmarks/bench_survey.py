@@ -47,6 +47,7 @@ from survey.solve import SurveyOptions, solve_survey
 from survey.solve.align import _procrustes, _transform_xyt
 from survey.solve.ba import information_matrix, solve_graph, total_cost
 from survey.solve.graph import Graph
+from survey.solve.residuals import detection_residuals, odometry_residuals
 from survey.solve.solve import _marginals
 
 # undistorted and untilted, so that GTSAM's built-in factors express the same graph (gtsam_graph)
@@ -55,6 +56,7 @@ SIGMA_PX, SIGMA_TH = 0.2, np.radians(0.3)
 NOISE = OdometryNoise()
 SIZES = [(1000, 50), (10000, 500), (50000, 2000)]
 QUICK = [(1000, 50), (3000, 150)]
+EXACT_MAX_FRAMES = 1000  # the same-cost GTSAM run (Python factors: ~1 min at 1,000 frames)
 
 
 def simulate(n_frames, n_crosses, seed=0):
@@ -160,6 +162,104 @@ def gtsam_solve(graph, values, n, m, max_iterations=100):
     return poses, lms, t_solve, opt.iterations(), graph.error(result)
 
 
+def gtsam_exact_graph(g: Graph, poses0, lms0):
+    """The same graph with the same cost, to the last bit: ``gtsam.CustomFactor``s that call
+    ceilnav's own residual functions and Jacobians (Huber through ``noiseModel.Robust``, the
+    same threshold), variables as additive 3-vectors, the gauge's first pose held fixed.
+
+    GTSAM's LM then minimises exactly ceilnav's cost, so the optima must agree (the "same
+    optimum" check); the time is mostly Python callbacks (about 0.45 ms per factor and
+    linearisation), so the speed comparison is ``gtsam_graph``'s, with native factors.
+    """
+    import gtsam
+
+    n = g.n_poses
+    P = lambda i: i  # noqa: E731
+    L = lambda j: n + j  # noqa: E731
+    graph = gtsam.NonlinearFactorGraph()
+    huber = gtsam.noiseModel.Robust.Create(gtsam.noiseModel.mEstimator.Huber.Create(g.huber_k),
+                                           gtsam.noiseModel.Unit.Create(3))
+    unit = gtsam.noiseModel.Unit.Create(3)
+    fixed = {int(i): np.array(poses0[i], float) for i in np.flatnonzero(g.fixed_pose)}
+
+    def det_factor(k):
+        i, j = int(g.det_pose[k]), int(g.det_lm[k])
+        args = (np.array([0]), np.array([0]), g.det_uv[k:k + 1], g.det_theta[k:k + 1],
+                g.det_sigma_px[k:k + 1], g.det_sigma_theta[k:k + 1])
+
+        def err(this, v, H):
+            pose = fixed[i] if i in fixed else v.atVector(P(i))
+            lm = v.atVector(L(j))
+            if H is None:
+                return detection_residuals(CAM, pose[None], lm[None], *args, jacobians=False)[0]
+            r, Jp, Jl = detection_residuals(CAM, pose[None], lm[None], *args)
+            if i in fixed:
+                H[0] = Jl[0]
+            else:
+                H[0], H[1] = Jp[0], Jl[0]
+            return r[0]
+
+        return gtsam.CustomFactor(huber, [L(j)] if i in fixed else [P(i), L(j)], err)
+
+    def odo_factor(e):
+        i, j = int(g.odo_i[e]), int(g.odo_j[e])
+        d, S = g.odo_delta[e:e + 1], g.odo_sqrt_info[e:e + 1]
+
+        def err(this, v, H):
+            pi = fixed[i] if i in fixed else v.atVector(P(i))
+            pj = fixed[j] if j in fixed else v.atVector(P(j))
+            r, Ji, Jj = odometry_residuals(np.stack([pi, pj]), np.array([0]), np.array([1]), d, S)
+            if H is not None:
+                hs = ([] if i in fixed else [Ji[0]]) + ([] if j in fixed else [Jj[0]])
+                for q, h in enumerate(hs):
+                    H[q] = h
+            return r[0]
+
+        keys = ([] if i in fixed else [P(i)]) + ([] if j in fixed else [P(j)])
+        return gtsam.CustomFactor(unit, keys, err)
+
+    for k in range(g.n_detections):
+        graph.add(det_factor(k))
+    for e in range(len(g.odo_i)):
+        graph.add(odo_factor(e))
+    values = gtsam.Values()
+    for i in range(n):
+        if i not in fixed:
+            values.insert(P(i), np.array(poses0[i], float))
+    for j in range(g.n_landmarks):
+        values.insert(L(j), np.array(lms0[j], float))
+    return graph, values
+
+
+def compare_gtsam_exact(g: Graph, poses0, lms0) -> dict:
+    """GTSAM's LM on ``gtsam_exact_graph`` (ceilnav's own cost, Huber included) against
+    ceilnav's optimum: the relative cost difference and the largest difference of the optima."""
+    import gtsam
+
+    graph, v0 = gtsam_exact_graph(g, poses0, lms0)
+    ours = solve_graph(CAM, g, poses0, lms0)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setRelativeErrorTol(1e-10)
+    params.setAbsoluteErrorTol(0.0)
+    params.setMaxIterations(100)
+    t0 = time.perf_counter()
+    opt = gtsam.LevenbergMarquardtOptimizer(graph, v0, params)
+    result = opt.optimize()
+    t = time.perf_counter() - t0
+    n = g.n_poses
+    p = np.array(poses0, float).copy()
+    for i in range(n):
+        if not g.fixed_pose[i]:
+            p[i] = result.atVector(i)
+    lm = np.array([result.atVector(n + j) for j in range(g.n_landmarks)]).reshape(-1, 3)
+    p[:, 2], lm[:, 2] = wrap_pi(p[:, 2]), wrap_quarter(lm[:, 2])
+    f_g = total_cost(CAM, g, p, lm)
+    dxy = max(np.abs(p[:, :2] - ours.poses[:, :2]).max(),
+              np.abs(lm[:, :2] - ours.landmarks[:, :2]).max())
+    return {"exact_gtsam_s": t, "exact_gtsam_iterations": opt.iterations(),
+            "exact_cost_rel": (f_g - ours.cost) / ours.cost, "exact_max_dxy_um": 1e6 * float(dxy)}
+
+
 def run_size(n_frames, n_crosses, with_gtsam: bool):
     row = {"frames": n_frames, "crosses_true": n_crosses}
     t0 = time.perf_counter()
@@ -200,6 +300,8 @@ def run_size(n_frames, n_crosses, with_gtsam: bool):
     row["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if with_gtsam:
         row.update(compare_gtsam(g, poses0, lms0))
+        if n_frames <= EXACT_MAX_FRAMES:
+            row.update(compare_gtsam_exact(g, poses0, lms0))
     return row
 
 
@@ -253,6 +355,13 @@ def table(rows) -> str:
                        f"{r['gtsam_s']:.2f} ({r['gtsam_iterations']}) | {r['time_ratio']:.2f} | "
                        f"{r['ours_cost_rel']:+.1e} | {r['gtsam_cost_rel']:+.1e} | "
                        f"{r['max_dxy_um']:.2f} | {r['max_dtheta_urad']:.2f} |")
+    exact = [r for r in rows if "exact_cost_rel" in r]
+    if exact:
+        out += ["", "Same cost (GTSAM CustomFactors around ceilnav's residuals, Huber): ",
+                "| frames | GTSAM LM s (its), Python factors | rel. cost diff (GTSAM - ceilnav) "
+                "| max \\|dxy\\| um |", "|---|---|---|---|"]
+        out += [f"| {r['frames']} | {r['exact_gtsam_s']:.1f} ({r['exact_gtsam_iterations']}) | "
+                f"{r['exact_cost_rel']:+.1e} | {r['exact_max_dxy_um']:.3f} |" for r in exact]
     return "\n".join(out)
 
 
