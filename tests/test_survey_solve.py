@@ -129,16 +129,22 @@ def test_covariances_match_the_errors_over_seeds(anchored_runs):
     assert 1.5 < nees.mean() < 5.0  # 3 for honest covariances
 
 
+def aligned_errors(res, xyt, det):
+    """(errors (n, 3) of the seen crosses after the best rigid placement, the placement T)."""
+    seen, i, _, _ = match(res, xyt, det)
+    T = _procrustes(res.map.xyt[i, :2], xyt[seen, :2])
+    al = _transform_xyt(T, res.map.xyt[i])
+    e = al - xyt[seen]
+    e[:, 2] = quarter_diff(al[:, 2], xyt[seen, 2])
+    return e, T
+
+
 def test_without_anchors_the_gauge_is_the_first_pose():
     xyt, truth, odo, det = building(3)
     res = solve(odo, det)
     assert_correct_map(res, xyt, det)
     np.testing.assert_array_equal(res.poses.xyt[0], odo[0])
-    seen, i, d, e = match(res, xyt, det)
-    T = _procrustes(res.map.xyt[i, :2], xyt[seen, :2])
-    al = _transform_xyt(T, res.map.xyt[i])
-    e = al - xyt[seen]
-    e[:, 2] = quarter_diff(al[:, 2], xyt[seen, 2])
+    e, T = aligned_errors(res, xyt, det)
     assert rms_mm(e) <= 3.0 and rms_deg(e) <= 0.1
     assert abs(T[2]) < np.radians(0.5)  # the gauge's rotation is small
 
@@ -183,11 +189,7 @@ def test_loop_closure_after_heading_drift():
                                                 odometry_noise=noise))
     assert res.n_loop_closures >= 1
     assert_correct_map(res, xyt, det)
-    seen, i, d, e = match(res, xyt, det)
-    T = _procrustes(res.map.xyt[i, :2], xyt[seen, :2])
-    al = _transform_xyt(T, res.map.xyt[i])
-    e = al - xyt[seen]
-    e[:, 2] = quarter_diff(al[:, 2], xyt[seen, 2])
+    e, T = aligned_errors(res, xyt, det)
     assert rms_mm(e) <= 3.0 and rms_deg(e) <= 0.1
 
 

@@ -42,6 +42,7 @@ import pycolmap
 
 from ceilnav.camera import Camera
 from ceilnav.errors import CeilnavError, OutputExistsError
+from ceilnav.map_matching import match_projected
 
 _FLIP_V = np.diag([1.0, -1.0, 1.0])
 
@@ -150,24 +151,14 @@ def survey_to_colmap(camera: Camera, map_xyt, map_z, poses_xyt, frame_ok, frame_
 
 def _associate(camera, pose, xyt, depth, uv, theta, max_px, max_rad) -> np.ndarray:
     """(K,) map index of each detection (nearest projected cross that fits), -1 if none."""
-    out = np.full(len(uv), -1)
     if len(uv) == 0 or len(xyt) == 0:
-        return out
+        return np.full(len(uv), -1)
     q, th = camera.project(np.broadcast_to(pose, xyt.shape), xyt, depth)
     w, h = camera.image_size
     near = np.flatnonzero(np.all(np.isfinite(q), 1) & (q[:, 0] > -50) & (q[:, 0] < w + 50)
                           & (q[:, 1] > -50) & (q[:, 1] < h + 50))
-    if len(near) == 0:
-        return out
-    d = np.linalg.norm(uv[:, None] - q[near][None], axis=2)  # (K, n)
-    best = np.argmin(d, axis=1)
-    dth = np.angle(np.exp(4j * (theta - th[near][best]))) / 4
-    dist = d[np.arange(len(uv)), best]
-    ok = (dist < max_px) & (np.abs(dth) < max_rad)
-    for k in np.argsort(dist):  # a cross takes at most one detection per image: the nearest
-        if ok[k] and not np.any(out == near[best[k]]):
-            out[k] = near[best[k]]
-    return out
+    k = match_projected(q[near], th[near], uv, theta, max_px, max_rad)
+    return np.where(k >= 0, near[np.maximum(k, 0)], -1)
 
 
 def _add_arm_tips(rec, xyt, height, arm_length_m) -> None:

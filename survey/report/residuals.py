@@ -29,6 +29,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from ceilnav.angles import quarter_diff
+from ceilnav.map_matching import match_projected
 from ceilnav.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Map
@@ -108,18 +109,9 @@ def map_residuals(camera: Camera, lmap: Map, poses_xyt, posed, det_rows, det_uv,
         if len(cand) == 0:
             n_unmatched += len(rows)
             continue
-        d, k = cKDTree(q).query(det_uv[rows])
-        dth = np.abs(quarter_diff(th[k], det_theta[rows]))
-        ok = (d <= gate_px) & (dth <= gate_theta)
-        # one detection per cross: the nearest
-        order = np.lexsort((d, k))
-        first = np.ones(len(order), bool)
-        first[1:] = k[order][1:] != k[order][:-1]
-        keep = np.zeros(len(rows), bool)
-        keep[order[first]] = True
-        keep &= ok
-        n_unmatched += int((~keep).sum())
-        sel = np.flatnonzero(keep)
+        k = match_projected(q, th, det_uv[rows], det_theta[rows], gate_px, gate_theta)
+        n_unmatched += int((k < 0).sum())
+        sel = np.flatnonzero(k >= 0)
         frames.append(np.full(len(sel), i))
         dets.append(rows[sel])
         lms.append(cand[k[sel]])
