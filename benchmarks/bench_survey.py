@@ -17,7 +17,7 @@ drives of about 1,000, 10,000 and 50,000 frames; detections simulated directly t
    each optimum is evaluated under both costs (``compare_gtsam``).
 
 Run:  uv run --group bench python benchmarks/bench_survey.py [--quick] [--json out.json]
-      [--gtsam-max-frames 12000]
+      [--gtsam-max-frames 12000] [--exact-max-frames 10000]
 ceilnav itself never imports gtsam.
 """
 
@@ -56,7 +56,7 @@ SIGMA_PX, SIGMA_TH = 0.2, np.radians(0.3)
 NOISE = OdometryNoise()
 SIZES = [(1000, 50), (10000, 500), (50000, 2000)]
 QUICK = [(1000, 50), (3000, 150)]
-EXACT_MAX_FRAMES = 1000  # the same-cost GTSAM run (Python factors: ~1 min at 1,000 frames)
+EXACT_MAX_FRAMES = 1000  # the same-cost GTSAM run (Python factors: ~15 s at 1,000 frames)
 
 
 def simulate(n_frames, n_crosses, seed=0):
@@ -260,7 +260,7 @@ def compare_gtsam_exact(g: Graph, poses0, lms0) -> dict:
             "exact_cost_rel": (f_g - ours.cost) / ours.cost, "exact_max_dxy_um": 1e6 * float(dxy)}
 
 
-def run_size(n_frames, n_crosses, with_gtsam: bool):
+def run_size(n_frames, n_crosses, with_gtsam: bool, exact_max_frames: int = EXACT_MAX_FRAMES):
     row = {"frames": n_frames, "crosses_true": n_crosses}
     t0 = time.perf_counter()
     xyt, truth, odo, det = simulate(n_frames, n_crosses)
@@ -300,7 +300,7 @@ def run_size(n_frames, n_crosses, with_gtsam: bool):
     row["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     if with_gtsam:
         row.update(compare_gtsam(g, poses0, lms0))
-        if n_frames <= EXACT_MAX_FRAMES:
+        if n_frames <= exact_max_frames:
             row.update(compare_gtsam_exact(g, poses0, lms0))
     return row
 
@@ -371,6 +371,9 @@ def main():
     ap.add_argument("--json", default=None, help="write the results to this JSON file")
     ap.add_argument("--gtsam-max-frames", type=int, default=10 ** 9,
                     help="compare with GTSAM up to this many frames")
+    ap.add_argument("--exact-max-frames", type=int, default=EXACT_MAX_FRAMES,
+                    help="also run GTSAM on ceilnav's exact cost (Python factors, slow: about "
+                         "15 s per 1,000 frames) up to this many frames")
     ap.add_argument("--no-gtsam", action="store_true")
     args = ap.parse_args()
     have_gtsam = not args.no_gtsam
@@ -382,7 +385,8 @@ def main():
             have_gtsam = False
     rows = []
     for n_frames, n_crosses in (QUICK if args.quick else SIZES):
-        r = run_size(n_frames, n_crosses, have_gtsam and n_frames <= args.gtsam_max_frames)
+        r = run_size(n_frames, n_crosses, have_gtsam and n_frames <= args.gtsam_max_frames,
+                     args.exact_max_frames)
         rows.append(r)
         print(json.dumps({k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}),
               flush=True)

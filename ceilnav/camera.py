@@ -66,6 +66,13 @@ def rot_z(a: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
+def _rows_times(X: np.ndarray, M: np.ndarray) -> np.ndarray:
+    """X @ M for rows X (..., 3) and M (3, m), as three scaled rows of M: no BLAS call, whose
+    threads cost more than the product for such skinny matrices (on a busy 2-core machine a
+    (420000, 3) @ (3, 3) product took 25 ms in OpenBLAS, this 7 ms)."""
+    return X[..., 0:1] * M[0] + X[..., 1:2] * M[1] + X[..., 2:3] * M[2]
+
+
 def symmetric_arm_angle(d1, d2):
     """Image angle of a cross from the image directions d1, d2 (N, 2) of its two arms.
 
@@ -247,28 +254,29 @@ class Camera:
         px, py = c * dx + s * dy, -s * dx + c * dy  # R(theta_r)^T (m - r)
         p_robot = np.stack([px - self.mount.x, py - self.mount.y, depth], -1)
         R = self.R_robot_cam
-        p_cam = p_robot @ R  # row form of R^T p
+        p_cam = _rows_times(p_robot, R)  # row form of R^T p
         q, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
-        # the two arms' directions in the robot frame, then their image directions
+        A = _rows_times(dq_dpcam, R.T)  # (N, 2, 3) dq / dp_robot
+        A0, A1 = A[:, :, 0], A[:, :, 1]  # (N, 2) each
+        # the two arms' robot-frame directions u1 = (cos psi, sin psi, 0), u2 = (-sin psi,
+        # cos psi, 0) and their image directions d = (dq/dp_robot) u
         psi = landmarks[:, 2] - poses[:, 2]
-        arms_robot = np.stack([np.stack([np.cos(psi), np.sin(psi), np.zeros(n)], -1),
-                               np.stack([-np.sin(psi), np.cos(psi), np.zeros(n)], -1)], 1)
-        dq_arms = np.einsum("nij,nkj->nki", dq_dpcam, arms_robot @ R)  # (N, 2 arms, 2)
-        theta_i = symmetric_arm_angle(dq_arms[:, 0], dq_arms[:, 1])
+        cp, sp_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
+        d1 = A0 * cp + A1 * sp_  # (N, 2)
+        d2 = A1 * cp - A0 * sp_  # (N, 2)
+        theta_i = symmetric_arm_angle(d1, d2)
         if not get_gradients:
             return q, theta_i
-        dq_dprobot = dq_dpcam @ R.T  # (N, 2, 3)
-        dq_dxy = dq_dprobot[:, :, :2]
-        rot_t = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # R(theta_r)^T
-        dq_dlandmark = dq_dxy @ rot_t
+        # dq/dm_xy = (dq/dp_xy) R(theta_r)^T, R^T = [[c, s], [-s, c]]
+        cc, ss = c[:, None], s[:, None]
+        dq_dlandmark = np.stack([A0 * cc - A1 * ss, A0 * ss + A1 * cc], -1)  # (N, 2, 2)
         dq_dpose = np.empty((n, 2, 3))
         dq_dpose[:, :, :2] = -dq_dlandmark
-        dq_dpose[:, :, 2] = np.einsum("nij,nj->ni", dq_dxy, np.stack([py, -px], -1))
+        dq_dpose[:, :, 2] = A0 * py[:, None] - A1 * px[:, None]  # dp/dtheta_r = (p_y, -p_x)
         out = (q, theta_i, dq_dpose, dq_dlandmark)
         if get_depth_gradient:
-            out += (dq_dprobot[:, :, 2],)
+            out += (A[:, :, 2].copy(),)
         if get_angle_gradient:
-            d1, d2 = dq_arms[:, 0], dq_arms[:, 1]
             cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
             out += (0.5 * cross * (1.0 / np.sum(d1 * d1, 1) + 1.0 / np.sum(d2 * d2, 1)),)
         return out
@@ -285,12 +293,12 @@ class Camera:
         q = np.asarray(q, float).reshape(-1, 2)
         theta_i = np.asarray(theta_i, float).reshape(-1)
         v_cam = mrcal.unproject(q, self.lensmodel, self.intrinsics)  # (N, 3)
-        v_robot = v_cam @ self._R_robot_cam.T
+        v_robot = _rows_times(v_cam, self._R_robot_cam.T)
         z = v_robot[:, 2:3]
         a = v_robot[:, :2] / z  # (N, 2) ceiling point per metre of depth
         p_cam = v_cam / z  # R^T [a, 1], R being orthonormal
         _, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
-        dq_da = dq_dpcam @ self._R_cam_robot_xy  # (N, 2, 2)
+        dq_da = _rows_times(dq_dpcam, self._R_cam_robot_xy)  # (N, 2, 2)
         det = dq_da[:, 0, 0] * dq_da[:, 1, 1] - dq_da[:, 0, 1] * dq_da[:, 1, 0]
         # the 2x2 inverse, written out: [[d, -b], [-c, a]] / det
         da_dq = (dq_da[:, ::-1, ::-1].transpose(0, 2, 1) * _ADJUGATE_SIGNS) / det[:, None, None]

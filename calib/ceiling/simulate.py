@@ -74,11 +74,21 @@ def straight_line_drive(fps: float = FPS) -> np.ndarray:
 
 
 def simulate_bay(seed: int, mirrored: bool = False, lens: str = "opencv5", path: str = "bay",
-                 two_heights: bool = False) -> SimulatedBay:
+                 two_heights: bool = False, camera: Camera | None = None) -> SimulatedBay:
     """One simulated calibration drive. two_heights: crosses alternately at 2.9 and 3.5 m with
-    the camera 0.4 m above the floor, and a pinhole whose principal point is off-centre."""
+    the camera 0.4 m above the floor, and a pinhole whose principal point is off-centre.
+
+    camera: the true camera to calibrate (e.g. a survey scenario's) instead of
+    ``true_camera(seed, mirrored, lens)``; ``mirrored`` and ``lens`` are then unused. The bay's
+    ceiling is at its h_m above the lens; when it has ``mount.z`` the map gives every cross that
+    height, ``z = mount.z + h_m`` (the reference ceiling, above the floor), so that `calib
+    ceiling` with the intrinsics known finds mount.z as well. Not with two_heights.
+    """
     rng = np.random.default_rng(seed)
-    cam = true_camera(seed, mirrored, lens, mount_z=0.4 if two_heights else None)
+    if camera is not None and two_heights:
+        raise ValueError("simulate_bay: camera= and two_heights=True do not go together")
+    cam = camera if camera is not None else true_camera(seed, mirrored, lens,
+                                                         mount_z=0.4 if two_heights else None)
     z = None
     if two_heights:
         cam = Camera("LENSMODEL_PINHOLE", np.array([580.0, 580.0, 325.0, 236.0]), cam.image_size,
@@ -86,6 +96,8 @@ def simulate_bay(seed: int, mirrored: bool = False, lens: str = "opencv5", path:
     xyt = jittered_grid(rng, 4, 4, 1.2, jitter=0.15, origin=(-1.8, -1.8))
     if two_heights:
         z = np.where(np.arange(len(xyt)) % 2 == 0, 2.9, 3.5)
+    elif camera is not None and camera.mount.z is not None:
+        z = np.full(len(xyt), camera.mount.z + camera.h_m)
     truth = calibration_bay((0.0, 0.0), fps=FPS) if path == "bay" else straight_line_drive()
     odo = simulate_odometry(truth, rng, OdometryNoise(), scale_error=ODO_SCALE_ERROR)
     det = simulate_detections(cam, truth, xyt, rng, map_z=z, sigma_px=SIGMA_PX,

@@ -2,14 +2,18 @@
 
 Cost (survey.solve.graph):  F(x) = sum_k rho(|r_k|) + 1/2 sum_e |S_e e_e|^2 + 1/2 sum_p |S_p e_p|^2
 + sum_j rho_z((d_j - d0_j) / sigma_z) with Huber's rho on the detections (and on the depth prior
-of the crosses whose depth is a variable; the depth columns come from the model's dq/d depth). Each iteration linearises every factor at once (vectorised,
-Camera.project's analytic pixel Jacobians), builds the sparse Jacobian J (rows: 3 per factor,
-columns: the free parameters) in one ``scipy.sparse`` call, reweights the robust rows (IRLS,
-``w = rho'(|r|)/|r|``, whose gradient ``J^T W r`` is the true gradient of F), and solves the damped
-normal equations ``(J^T W J + lambda diag(J^T W J)) dx = -J^T W r`` with a sparse LU factorisation
-(SuperLU, minimum-degree ordering on A^T + A, symmetric mode without pivoting; CHOLMOD is
-not available). A step is kept when F
-decreases (lambda / 10), else lambda * 10. Angles are updated additively and wrapped.
+of the crosses whose depth is a variable; the depth columns come from the model's dq/d depth).
+
+Each iteration linearises every factor at once (vectorised, Camera.project's analytic pixel
+Jacobians), reweights the robust rows (IRLS, ``w = rho'(|r|)/|r|``, whose gradient ``J^T W r``
+is the true gradient of F), and scatters each factor's block ``J_f^T W_f J_f`` straight into
+the upper triangle of ``H = J^T W J``, on a pattern computed once per graph
+(survey.solve.normal; J itself is not formed). The step solves
+``(H + lambda diag(H)) dx = -J^T W r`` by a sparse LDL^T (survey.solve.sparse_ldl: QDLDL, AMD
+ordering and symbolic analysis once per solve, a numeric refactorisation per try). Damping:
+none first (Gauss-Newton); a step that does not lower F is retried with lambda = 1e-6, then
+tenfold; each success divides lambda by ten, back to none below 1e-6. Angles are updated
+additively and wrapped.
 
 Example (see tests/test_survey_solve.py for a whole drive):
 
@@ -28,6 +32,8 @@ from scipy.sparse.linalg import splu
 from ceilnav.angles import wrap_pi, wrap_quarter
 from ceilnav.camera import Camera
 from survey.solve.graph import Graph
+from survey.solve.normal import NormalPattern, symmetric_from_upper
+from survey.solve.sparse_ldl import NotPositiveDefinite, SparseLDL
 from survey.solve.residuals import (detection_residuals, huber_rho, huber_weight,
                                     odometry_residuals, prior_residuals)
 
@@ -79,53 +85,34 @@ def total_cost(camera: Camera, g: Graph, poses, lms, depth=None) -> float:
 
 
 class _Linearizer:
-    """Sparse structure of J, built once; values refreshed per iteration."""
+    """The graph's factors as column blocks (built once); their values refreshed per iteration.
+
+    Groups, in row order: detections (3 rows; columns: pose, cross, and its depth when depths
+    are variables), odometry (3 rows; poses i and j), priors on crosses (3 rows), depth priors
+    (1 row). Held parameters have column -1.
+    """
 
     def __init__(self, g: Graph):
         self.g = g
         n3 = 3 * g.n_poses
-        K, E, P = g.n_detections, len(g.odo_i), len(g.prior_lm)
-        self.n_rows = 3 * (K + E + P)
-        rows, cols = [], []
-        # detections: 3 rows x (3 pose + 3 landmark) columns
-        base = 3 * np.arange(K)
-        pc = 3 * g.det_pose
-        lc = n3 + 3 * g.det_lm
-        rr = base[:, None, None] + np.arange(3)[None, :, None]  # (K, 3, 1)
-        cc = np.concatenate([pc[:, None] + np.arange(3), lc[:, None] + np.arange(3)], 1)  # (K, 6)
-        rows.append(np.broadcast_to(rr, (K, 3, 6)).ravel())
-        cols.append(np.broadcast_to(cc[:, None, :], (K, 3, 6)).ravel())
-        base = 3 * K + 3 * np.arange(E)
-        rr = base[:, None, None] + np.arange(3)[None, :, None]
-        cc = np.concatenate([3 * g.odo_i[:, None] + np.arange(3),
-                             3 * g.odo_j[:, None] + np.arange(3)], 1)
-        rows.append(np.broadcast_to(rr, (E, 3, 6)).ravel())
-        cols.append(np.broadcast_to(cc[:, None, :], (E, 3, 6)).ravel())
-        base = 3 * (K + E) + 3 * np.arange(P)
-        rr = base[:, None, None] + np.arange(3)[None, :, None]
-        cc = n3 + 3 * g.prior_lm[:, None] + np.arange(3)
-        rows.append(np.broadcast_to(rr, (P, 3, 3)).ravel())
-        cols.append(np.broadcast_to(cc[:, None, :], (P, 3, 3)).ravel())
-        D = g.n_depths
-        if D:  # the depth columns of the detection rows, then one prior row per depth
-            dp = g.depth_param()[g.det_lm]  # (K,) -1: the cross's depth is not a variable
-            self.det_has_d = dp >= 0
-            kd = np.flatnonzero(self.det_has_d)
-            rows.append((3 * kd[:, None] + np.arange(3)).ravel())
-            cols.append(np.repeat(dp[kd], 3))
-            rows.append(3 * (K + E + P) + np.arange(D))
-            cols.append(3 * (g.n_poses + g.n_landmarks) + np.arange(D))
-            self.n_rows += D
-        rows, cols = np.concatenate(rows), np.concatenate(cols)
+        K, E, P, D = g.n_detections, len(g.odo_i), len(g.prior_lm), g.n_depths
+        r3 = np.arange(3)
+        det = np.concatenate([3 * g.det_pose[:, None] + r3, n3 + 3 * g.det_lm[:, None] + r3], 1)
+        if D:  # the depth column of a detection's cross, -1 when its depth is not a variable
+            det = np.concatenate([det, g.depth_param()[g.det_lm][:, None]], 1)
+        odo = np.concatenate([3 * g.odo_i[:, None] + r3, 3 * g.odo_j[:, None] + r3], 1)
+        prior = n3 + 3 * g.prior_lm[:, None] + r3
+        dprior = 3 * (g.n_poses + g.n_landmarks) + np.arange(D)[:, None]
         self.free = g.free_params()
-        col_map = np.full(g.n_params, -1)
+        col_map = np.full(g.n_params + 1, -1)  # the last entry: -1 stays -1
         col_map[self.free] = np.arange(len(self.free))
-        cols = col_map[cols]
-        self.keep = cols >= 0
-        self.rows, self.cols = rows[self.keep], cols[self.keep]
+        cols = [det.reshape(K, -1), odo.reshape(E, 6), prior.reshape(P, 3), dprior.reshape(D, 1)]
+        self.cols = [col_map[c] for c in cols]  # (F_g, c_g) free-parameter columns, -1 held
+        self.n_rows = 3 * (K + E + P) + D
+        self._pattern = None
 
-    def linearize(self, camera, poses, lms, depth=None):
-        """(r (R,), J (R, F) csr, det_norms (K,), weights per row (R,))."""
+    def blocks(self, camera, poses, lms, depth=None):
+        """Per group (r (F, n_r), J (F, n_r, c), w (F, n_r)), and the detections' norms (K,)."""
         g = self.g
         depth = _depths(camera, g, depth)
         D = g.n_depths
@@ -133,28 +120,62 @@ class _Linearizer:
                                   g.det_theta, g.det_sigma_px, g.det_sigma_theta, depth,
                                   depth_jacobian=bool(D))
         rd, Jp, Jl = out[:3]
-        vals = [np.concatenate([Jp, Jl], 2).ravel()]
-        res = [rd.ravel()]
-        if len(g.odo_i):
-            ro, Ji, Jj = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info)
-            vals.append(np.concatenate([Ji, Jj], 2).ravel())
-            res.append(ro.ravel())
-        if len(g.prior_lm):
-            res.append(prior_residuals(lms, g.prior_lm, g.prior_mean, g.prior_sqrt_info).ravel())
-            vals.append(g.prior_sqrt_info.ravel())
-        if D:
-            vals.append(out[3][self.det_has_d].ravel())
-            rz = depth_prior_residuals(g, depth)
-            res.append(rz)
-            vals.append(np.full(D, 1.0 / g.depth_prior_sigma))
-        data = np.concatenate(vals)[self.keep]
-        J = sp.csr_matrix((data, (self.rows, self.cols)), shape=(self.n_rows, len(self.free)))
+        Jd = [Jp, Jl] + ([out[3][:, :, None]] if D else [])
         norms = np.linalg.norm(rd, axis=1)
-        w = np.ones(self.n_rows)
-        w[:3 * g.n_detections] = np.repeat(huber_weight(norms, g.huber_k), 3)
+        wd = np.repeat(huber_weight(norms, g.huber_k)[:, None], 3, 1)
+        groups = [(rd, np.concatenate(Jd, 2), wd)]
+        E = len(g.odo_i)
+        if E:
+            ro, Ji, Jj = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info)
+            groups.append((ro, np.concatenate([Ji, Jj], 2), np.ones((E, 3))))
+        else:
+            groups.append((np.zeros((0, 3)), np.zeros((0, 3, 6)), np.ones((0, 3))))
+        P = len(g.prior_lm)
+        rp = prior_residuals(lms, g.prior_lm, g.prior_mean, g.prior_sqrt_info).reshape(P, 3)
+        groups.append((rp, np.asarray(g.prior_sqrt_info, float).reshape(P, 3, 3),
+                       np.ones((P, 3))))
         if D:
-            w[-D:] = huber_weight(rz, g.depth_prior_k)
-        return np.concatenate(res), J, norms, w
+            rz = depth_prior_residuals(g, depth)
+            groups.append((rz[:, None], np.full((D, 1, 1), 1.0 / g.depth_prior_sigma),
+                           huber_weight(rz, g.depth_prior_k)[:, None]))
+        else:
+            groups.append((np.zeros((0, 1)), np.zeros((0, 1, 1)), np.ones((0, 1))))
+        return groups, norms
+
+    def linearize(self, camera, poses, lms, depth=None):
+        """(r (R,), J (R, F) csr, det_norms (K,), weights per row (R,)): rows 3 per detection
+        first, then odometry, priors, depth priors."""
+        groups, norms = self.blocks(camera, poses, lms, depth)
+        rows, cols, vals, base = [], [], [], 0
+        for (r, J, _), c in zip(groups, self.cols):
+            F, nr, nc = J.shape
+            rr = base + nr * np.arange(F)[:, None, None] + np.arange(nr)[None, :, None]
+            cc = np.broadcast_to(c[:, None, :], J.shape)
+            keep = cc >= 0
+            rows.append(np.broadcast_to(rr, J.shape)[keep])
+            cols.append(cc[keep])
+            vals.append(J[keep])
+            base += F * nr
+        J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                          shape=(self.n_rows, len(self.free)))
+        r = np.concatenate([grp[0].ravel() for grp in groups])
+        w = np.concatenate([grp[2].ravel() for grp in groups])
+        return r, J, norms, w
+
+    def normal(self, camera, poses, lms, depth=None):
+        """(H: the upper triangle of J^T W J (csc, a pattern fixed for the graph), g = J^T W r,
+        det_norms (K,)), without forming J (survey.solve.normal)."""
+        if self._pattern is None:
+            self._pattern = NormalPattern(len(self.free), self.cols)
+        groups, norms = self.blocks(camera, poses, lms, depth)
+        H, grad = self._pattern.assemble([x[1] for x in groups], [x[2] for x in groups],
+                                         [x[0] for x in groups])
+        return H, grad, norms
+
+    @property
+    def diag_index(self) -> np.ndarray:
+        """(F,) positions of the diagonal in the data of ``normal``'s H."""
+        return self._pattern.diag_index
 
 
 def factorize(A):
@@ -185,16 +206,29 @@ def apply_step(g: Graph, poses, lms, dx_free, free, depth=None):
     return p, m, depth
 
 
+LAM_FIRST = 1e-6  # the damping tried first when a Gauss-Newton step fails (x diag(H))
+
+
+def _more_damping(lam: float) -> float:
+    return LAM_FIRST if lam < LAM_FIRST else 10.0 * lam
+
+
 def solve_graph(camera: Camera, g: Graph, poses0, lms0, max_iterations: int = 50,
-                rel_tol: float = 1e-10, step_tol: float = 1e-9, lam0: float = 1e-8,
+                rel_tol: float = 1e-10, step_tol: float = 1e-9, lam0: float = 0.0,
                 progress=None) -> BAResult:
     """Minimise the graph's robust cost from poses0 (N, 3), lms0 (M, 3) (see the module doc).
 
     Stops when the relative cost decrease falls below rel_tol or the largest step below step_tol
-    (metres / radians). ``progress(it, cost)`` is called per iteration. The damping starts
-    small (``lam0`` = 1e-8 of the diagonal: nearly Gauss-Newton, since the front end's initial
-    values are close) and grows tenfold while a step fails to lower the cost: at 10,000 frames
-    this takes 6 iterations where 1e-5 took 9 (the same optimum to 1e-11).
+    (metres / radians). ``progress(it, cost)`` is called per iteration.
+
+    Damping: Gauss-Newton first (``lam0`` = 0; the front end's initial values are close), and
+    Marquardt's ``lam diag(H)`` only while a step fails to lower the cost (from LAM_FIRST,
+    tenfold each time; divided by ten after each success, back to none below LAM_FIRST). Even a
+    small damping slows the weakly determined directions of a long drive (the far end of a
+    10,000-frame chain held only by the first pose): at 10,000 frames with squared loss
+    ``lam = 1e-8`` throughout took 6 iterations where Gauss-Newton takes 4, to the same optimum.
+    The normal equations keep one pattern (``_Linearizer.normal``), so QDLDL's ordering and
+    symbolic analysis are done once per call (survey.solve.sparse_ldl).
     """
     poses, lms = np.array(poses0, float), np.array(lms0, float)
     depth = _depths(camera, g)
@@ -206,32 +240,43 @@ def solve_graph(camera: Camera, g: Graph, poses0, lms0, max_iterations: int = 50
     history = [cost]
     converged = False
     it = 0
+    ldl = None
     for it in range(1, max_iterations + 1):
-        r, J, _, w = lin.linearize(camera, poses, lms, depth)
-        H = normal_equations(J, w)
-        grad = J.T @ (w * r)
-        d = H.diagonal().copy()
-        d = np.maximum(d, 1e-12 * max(d.max(), 1.0))
+        U, grad, _ = lin.normal(camera, poses, lms, depth)
+        di = lin.diag_index
+        d = U.data[di].copy()
+        d = np.maximum(d, 1e-12 * max(d.max(initial=0.0), 1.0))
         improved = False
         for _ in range(12):
-            A = (H + sp.diags(lam * d)).tocsc()
-            step = -factorize(A).solve(grad)
+            data = U.data.copy()
+            data[di] += lam * d
+            A = sp.csc_matrix((data, U.indices, U.indptr), shape=U.shape)
+            try:
+                ldl = SparseLDL(A) if ldl is None else ldl.update(A)
+                step = -ldl.solve(grad)
+            except NotPositiveDefinite:
+                step = None
+            # a singular or indefinite H (a direction nothing observes, undamped) gives no
+            # descent direction: damp
+            if step is None or not np.all(np.isfinite(step)) or grad @ step >= 0.0:
+                lam = _more_damping(lam)
+                continue
             p_new, m_new, d_new = apply_step(g, poses, lms, step, free, depth)
             if d_new is not None and np.any(d_new <= 0):
-                lam *= 10.0  # a cross above the camera's optical centre: not a step to take
+                lam = _more_damping(lam)  # a cross above the camera's optical centre
                 continue
             c_new = total_cost(camera, g, p_new, m_new, d_new)
             if c_new < cost:
                 improved = True
                 break
-            lam *= 10.0
+            lam = _more_damping(lam)
         if not improved:
             converged = True  # no descent possible at machine precision
             break
         rel = (cost - c_new) / max(cost, 1e-300)
         poses, lms, depth, cost = p_new, m_new, d_new, c_new
         history.append(cost)
-        lam = max(lam / 10.0, 1e-12)
+        lam = lam / 10.0 if lam >= 10.0 * LAM_FIRST else 0.0
         if progress:
             progress(it, cost)
         if rel < rel_tol or np.abs(step).max() < step_tol:
@@ -250,5 +295,5 @@ def information_matrix(camera: Camera, g: Graph, poses, lms, depth=None):
     depth (M,): the crosses' depths (default the graph's).
     """
     lin = _Linearizer(g)
-    r, J, _, w = lin.linearize(camera, poses, lms, depth)
-    return normal_equations(J, w), lin.free
+    U, _, _ = lin.normal(camera, poses, lms, depth)
+    return symmetric_from_upper(U), lin.free
