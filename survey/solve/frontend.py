@@ -23,29 +23,48 @@ The crosses carry no IDs, so which detections are the same cross is decided here
 
 Wrong or duplicated crosses that slip through (a duplicate made just before a loop closed, a
 false detection) are dealt with after bundle adjustment (survey.solve.verify).
+
+Speed. What does not depend on the sequential state is computed once for the drive (rays,
+ceiling points and their covariances, odometry increments and their noise, the footprint). The
+frame loop -- steps 1-3 and 5, and the cheap checks of 4 -- runs compiled
+(survey.solve._frontend_kernels: copies of the planar algebra of ``cross_residual`` and
+``ceilnav.odometry.predict``, tested against them to 1e-12) and returns to Python only for a
+loop-closure attempt with enough detections and old crosses in the window. There two necessary
+conditions of an accepted hypothesis are tested first, with the localizer's own tolerances and
+gate (widened by ``PAIR_SLACK`` = 1e-6 relative, so that the answer is always the localizer's):
+some pair of detections matches a pair of the old crosses in length, relative angle and arm
+heading (else it answers 'lost'), and some three detections can be inliers of one pose (else
+its best hypothesis has fewer than 3 inliers). The GlobalLocalizer is built only for attempts
+that pass. On the benchmark's 10,000-frame drive 1,889 attempts reach these tests and 5 the
+localizer; association takes 0.2-0.3 s instead of 5.4-8 s, with the same associations (every
+``assoc`` entry, the crosses and the loop closures; poses and crosses agree to 1e-12); at 50,000
+frames (79 loop closures, also the same) 7 s instead of 98 s (loaded machine). Measured as
+``res.timings['associate']`` of benchmarks/bench_survey.py (docs/performance.md, "Survey solve").
+A process's first compiled call costs about 0.6 s more (numba's start-up; with an empty cache
+in ``__pycache__`` the kernels compile once, for 10-30 s).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.stats import chi2
 
 from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
+from ceilnav.angles import quarter_diff, wrap_pi
 from ceilnav.camera import Camera, CeilingRays
-from ceilnav.factors import cross_residual
 from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
 from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise, predict, relative_motion
+from ceilnav.odometry import OdometryNoise, relative_motion
+from survey.solve import _frontend_kernels as _fk
 
 _ANGLE_FLOOR2 = np.radians(0.05) ** 2  # rad^2 added to every angle variance
 
 LOOP_CACHE_M = 1e-3  # a cached loop-closure index is reused while its crosses moved less
 LOOP_CACHE_RAD = 1e-3
+PAIR_SLACK = 1e-6  # relative widening of the loop-closure pre-tests' tolerances
 
 
 @dataclass(frozen=True)
@@ -73,61 +92,6 @@ class FrontendResult:
     n_loop_closures: int
 
 
-class _Store:
-    """The incremental map's crosses: positions, mean of exp(4 i theta), counts, odometer.
-
-    Also the cross's angle (kept in step with the mean) and the cell of the landmark index it was
-    filed under when created (``cell_m`` squares of its first position): ``near`` returns the
-    crosses whose cell meets a box, as a grid of lists would, in one vectorised comparison.
-    """
-
-    def __init__(self, cell: float, cap: int = 256):
-        self.cell = cell
-        self.xy, self.c = np.zeros((cap, 2)), np.zeros(cap, complex)
-        self.th = np.zeros(cap)
-        self.cells = np.zeros((cap, 2), np.int64)
-        self.n, self.seen = np.zeros(cap, int), np.zeros(cap)
-        self.size = 0
-
-    def add_many(self, xy, z4) -> np.ndarray:
-        """New crosses at xy (A, 2) with exp(4 i theta) z4 (A,): their ids (A,)."""
-        a = len(z4)
-        while self.size + a > len(self.n):
-            grow = lambda v: np.concatenate([v, np.zeros_like(v)])  # noqa: E731
-            self.xy, self.c, self.th, self.cells, self.n, self.seen = map(
-                grow, (self.xy, self.c, self.th, self.cells, self.n, self.seen))
-        ids = np.arange(self.size, self.size + a)
-        self.xy[ids], self.c[ids], self.n[ids] = xy, z4, 0
-        self.th[ids] = (np.angle(z4) / 4) % QUARTER
-        self.cells[ids] = np.floor(xy / self.cell)
-        self.size += a
-        return ids
-
-    def observe(self, idx, xy, z4, odometer, forget):
-        """Running means, then exponential forgetting (weight max(1/n, forget))."""
-        self.n[idx] += 1
-        a = np.maximum(1.0 / self.n[idx], forget)
-        self.xy[idx] = (1 - a[:, None]) * self.xy[idx] + a[:, None] * xy
-        self.c[idx] = (1 - a) * self.c[idx] + a * z4
-        self.th[idx] = (np.angle(self.c[idx]) / 4) % QUARTER
-        self.seen[idx] = odometer
-
-    def xyt(self, idx) -> np.ndarray:
-        """(len(idx), 3) current estimates."""
-        out = np.empty((len(idx), 3))
-        out[:, :2] = self.xy[idx]
-        out[:, 2] = self.th[idx]
-        return out
-
-    def near(self, xy_min, xy_max) -> np.ndarray:
-        """Ids (ascending) of the crosses filed in the cells that meet the box [xy_min, xy_max]."""
-        lo = np.floor(np.asarray(xy_min) / self.cell)
-        hi = np.floor(np.asarray(xy_max) / self.cell)
-        c = self.cells[:self.size]
-        return np.flatnonzero((c[:, 0] >= lo[0]) & (c[:, 0] <= hi[0])
-                              & (c[:, 1] >= lo[1]) & (c[:, 1] <= hi[1]))
-
-
 def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
               noise: OdometryNoise = OdometryNoise(), start_pose=None,
               options: FrontendOptions = FrontendOptions(), progress=None) -> FrontendResult:
@@ -135,225 +99,166 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
 
     frame_rows: per frame, the indices of its detections into uv (K, 2), theta (K,), sigma_px
     (K,), sigma_theta (K,). odo (N, 3): odometry poses per frame. start_pose: the first frame's
-    pose (default odo[0]). progress(n) after each frame.
+    pose (default odo[0]). progress(n) after runs of n frames.
 
     Everything that does not depend on the sequential state is computed once for the whole
-    drive (rays, ceiling points and their covariances, the footprint); per frame only the
-    gating, the pose update and, when old crosses are near, the loop-closure attempt remain.
+    drive (rays, ceiling points and their covariances, odometry increments and their noise, the
+    footprint). The sequential part runs compiled (survey.solve._frontend_kernels.run) and comes
+    back here only for the loop-closure attempts that need the GlobalLocalizer.
     """
     opt = options
     n = len(frame_rows)
     K = len(theta)
+    sigma_px, sigma_theta = np.asarray(sigma_px, float), np.asarray(sigma_theta, float)
     rays = camera.unproject(uv, theta)  # every detection at once
     obs = planar_obs(camera, rays, sigma_px, sigma_theta)
     gate = chi2.ppf(1 - opt.gate_p, 3)
     diameter = footprint_diameter(camera, camera.h_m)
     reach = 0.5 * diameter + 0.2
-    store = _Store(opt.cell_m)
-    assoc = np.full(K, -1)
+    # the map's pair index needs the footprint; every cross is at h_m here: computed once
+    glc = GlobalLocalizationConfig(max_hypotheses=4, max_pair_dist=diameter)
+    loc_gate = chi2.ppf(1 - glc.gate_p, 3)  # the localizer's inlier gate
+
+    # the drive, frame-ordered: detections rows[starts[f]:starts[f + 1]] of frame f
+    lens = np.array([len(r) for r in frame_rows], np.int64)
+    starts = np.zeros(n + 1, np.int64)
+    starts[1:] = np.cumsum(lens)
+    rows = (np.concatenate([np.asarray(r, np.int64) for r in frame_rows]) if n
+            else np.zeros(0, np.int64))  # (K,)
+    p = np.ascontiguousarray(obs.p[rows])  # (K, 2)
+    cov = np.ascontiguousarray(obs.cov_p[rows])  # (K, 2, 2)
+    phi = np.ascontiguousarray(obs.phi[rows])  # (K,)
+    var_phi = obs.sigma_phi[rows] ** 2 + _ANGLE_FLOOR2  # (K,)
+    deltas, Q, odometer = _odometry_steps(np.asarray(odo, float), noise, opt.odometry_inflate)
+
+    # the incremental map (capacity: one cross per detection) and the sequential state
+    xy, z4, th = np.zeros((K, 2)), np.zeros((K, 2)), np.zeros(K)
+    cells, n_obs, seen = np.zeros((K, 2), np.int64), np.zeros(K, np.int64), np.zeros(K)
+    state = np.zeros(4, np.int64)
+    state[_fk.LAST] = -10 ** 9
+    assoc = np.full(K, -1, np.int64)
     poses = np.zeros((n, 3))
     pose = np.array(odo[0] if start_pose is None else start_pose, float)
     P = np.diag([1e-8, 1e-8, 1e-10])
-    odometer = 0.0
-    loop_state = {"last": -10 ** 9, "corr": None, "count": 0}
+    matched_buf = np.zeros(max(int(lens.max(initial=0)), 1), np.int64)
+    near_buf = np.zeros(max(K, 1), np.int64)
+    loop = {"corr": None, "cache": {}}
     n_loops = 0
-    # the map's pair index needs the footprint; every cross is at h_m here: computed once
-    glc = GlobalLocalizationConfig(max_hypotheses=4, max_pair_dist=diameter)
+    fixed = (reach, opt.recent_m, opt.map_sigma_m, opt.drift_per_m, gate, opt.forget, opt.cell_m)
 
-    def lm_var(idx):
-        age = odometer - store.seen[np.asarray(idx, int)]
-        return (opt.map_sigma_m + opt.drift_per_m * age.reshape(-1)) ** 2
-
-    for f in range(n):
-        if f > 0:
-            delta = relative_motion(odo[f - 1], odo[f])
-            odometer += float(np.hypot(delta[0], delta[1]))
-            pose, P = predict(pose, P, delta, opt.odometry_inflate * noise.covariance(delta))
-        rows = np.asarray(frame_rows[f], int)
-        if len(rows) == 0:
-            poses[f] = pose
-            if progress:
-                progress(1)
-            continue
-        o = obs.subset(rows)
-        cand = store.near(pose[:2] - reach - 0.5, pose[:2] + reach + 0.5)
-        matched = np.full(len(rows), -1)
-        if len(cand):
-            age = odometer - store.seen[cand]
-            is_recent = age <= opt.recent_m
-            recent, age = cand[is_recent], age[is_recent]
-            old = cand[~is_recent]
-            if len(recent):
-                matched = _gate(pose, P, o, store.xyt(recent), recent, age, opt, gate)
-            if len(old) >= 2 and f - loop_state["last"] >= opt.loop_every:
-                loop_state["last"] = f
-                hit = _try_loop(camera, pose, _ray_subset(rays, rows), sigma_px[rows],
-                                sigma_theta[rows], store.xyt(old), old, glc, opt, reach,
-                                loop_state)
-                if hit is None:
-                    loop_state["count"] = 0
-                else:
-                    hpose, hcov, hassign = hit
-                    corr = se2.compose(hpose, se2.inverse(pose))
-                    prev = loop_state["corr"]
-                    agree = (prev is not None and np.hypot(*(corr[:2] - prev[:2])) < opt.loop_agree_m
-                             and abs(wrap_pi(corr[2] - prev[2])) < opt.loop_agree_rad)
-                    loop_state["count"] = loop_state["count"] + 1 if agree else 1
-                    loop_state["corr"] = corr
-                    if loop_state["count"] >= opt.loop_consistent:
-                        moved = np.hypot(*corr[:2]) > 1e-3 or abs(corr[2]) > 1e-4
-                        n_loops += int(moved)
-                        pose, P = hpose, hcov + np.diag([1e-8, 1e-8, 1e-10])
-                        taken = hassign >= 0
-                        matched[taken] = hassign[taken]
-                        _, first = np.unique(matched, return_index=True)
-                        dup = np.ones(len(matched), bool)
-                        dup[first] = False
-                        matched[dup & (matched >= 0)] = -1
-                        loop_state["count"] = 0
-        pose, P, matched = _robust_update(pose, P, o, matched, store.xyt, lm_var, store.n, gate)
-        w = se2.transform_points(pose, o.p)
-        z4 = np.exp(4j * (o.phi + pose[2]))
-        new = matched < 0
-        if np.any(new):
-            matched[new] = store.add_many(w[new], z4[new])
-        store.observe(matched, w, z4, odometer, opt.forget)
-        assoc[rows] = matched
-        poses[f] = pose
+    f = 0
+    while f < n:
+        stop = _fk.run(f, pose, P, deltas, Q, odometer, starts, rows, p, cov, phi, var_phi, xy,
+                       z4, th, cells, n_obs, seen, state, assoc, poses, matched_buf, near_buf,
+                       *fixed, opt.loop_every, opt.loop_window_m, max(2, opt.loop_min_inliers))
         if progress:
-            progress(1)
-    lms = store.xyt(np.arange(store.size))
+            progress(stop - f + (stop < n))
+        f = stop
+        if f >= n:
+            break
+        # frame f: gated, a loop-closure attempt against the old crosses near the pose
+        r0, r1 = starts[f], starts[f + 1]
+        matched = matched_buf[:r1 - r0]
+        old = near_buf[:state[_fk.N_NEAR]].copy()
+        old_xyt = np.empty((len(old), 3))  # (B, 3)
+        old_xyt[:, :2], old_xyt[:, 2] = xy[old], th[old]
+        frows = rows[r0:r1]
+        hit = _try_loop(camera, pose, rays, frows, sigma_px[frows], sigma_theta[frows], p[r0:r1],
+                        cov[r0:r1], old_xyt, old, glc, loc_gate, opt, loop["cache"])
+        if hit is None:
+            state[_fk.COUNT] = 0
+        else:
+            hpose, hcov, hassign = hit
+            corr = se2.compose(hpose, se2.inverse(pose))
+            prev = loop["corr"]
+            agree = (prev is not None and np.hypot(*(corr[:2] - prev[:2])) < opt.loop_agree_m
+                     and abs(wrap_pi(corr[2] - prev[2])) < opt.loop_agree_rad)
+            state[_fk.COUNT] = state[_fk.COUNT] + 1 if agree else 1
+            loop["corr"] = corr
+            if state[_fk.COUNT] >= opt.loop_consistent:
+                moved = np.hypot(*corr[:2]) > 1e-3 or abs(corr[2]) > 1e-4
+                n_loops += int(moved)
+                pose[:] = hpose
+                P[:] = hcov + np.diag([1e-8, 1e-8, 1e-10])
+                taken = hassign >= 0
+                matched[taken] = hassign[taken]
+                _, first = np.unique(matched, return_index=True)
+                dup = np.ones(len(matched), bool)
+                dup[first] = False
+                matched[dup & (matched >= 0)] = -1
+                state[_fk.COUNT] = 0
+        _fk.finish_frame(f, pose, P, starts, rows, p, cov, phi, var_phi, matched, xy, z4, th,
+                         cells, n_obs, seen, state, odometer, opt.map_sigma_m, opt.drift_per_m,
+                         gate, opt.forget, opt.cell_m, assoc, poses)
+        f += 1
+    size = int(state[_fk.SIZE])
+    lms = np.c_[xy[:size], th[:size]]  # (M, 3)
     return FrontendResult(assoc, lms, poses, n_loops)
 
 
-def _ray_subset(rays: CeilingRays, rows) -> CeilingRays:
-    return CeilingRays(rays.a[rows], rays.phi[rows], rays.da_dq[rows])
+def _odometry_steps(odo, noise: OdometryNoise, inflate: float):
+    """Per frame f >= 1 the odometry increment ``relative_motion(odo[f-1], odo[f])`` (N, 3), its
+    front-end noise ``inflate * noise.covariance`` (N, 3, 3), and the odometer (N,): the driven
+    distance up to frame f (row 0: zero motion, zero distance)."""
+    n = len(odo)
+    deltas = np.zeros((n, 3))
+    Q = np.zeros((n, 3, 3))
+    for f in range(1, n):
+        deltas[f] = relative_motion(odo[f - 1], odo[f])
+        Q[f] = inflate * noise.covariance(deltas[f])
+    odometer = np.cumsum(np.hypot(deltas[:, 0], deltas[:, 1]))  # sequential sums, as driven
+    return deltas, Q, odometer
 
 
-def _gate(pose, P, o, lms, ids, age, opt, gate):
-    """Greedy one-to-one gated matches: landmark id per detection or -1."""
-    na, nm = len(o), len(ids)
-    a_of = np.repeat(np.arange(na), nm)  # every (detection, cross) pair at once
-    m_of = np.tile(np.arange(nm), na)
-    r, J, _ = cross_residual(pose, lms[m_of], o.p[a_of], o.phi[a_of], marker_jacobian=False)
-    S = J @ P @ np.swapaxes(J, 1, 2)
-    S[:, :2, :2] += o.cov_p[a_of]
-    var_m = ((opt.map_sigma_m + opt.drift_per_m * age) ** 2)[m_of]
-    S[:, 0, 0] += var_m
-    S[:, 1, 1] += var_m
-    S[:, 2, 2] += o.sigma_phi[a_of] ** 2 + _ANGLE_FLOOR2 + var_m
-    m2 = np.einsum("ni,ni->n", r, np.linalg.solve(S, r[..., None])[..., 0]).reshape(na, nm)
-    out = np.full(na, -1)
-    order = np.argsort(m2, axis=None)
-    used_a, used_m = set(), set()
-    for flat in order:
-        a, m = divmod(int(flat), nm)
-        if m2[a, m] > gate:
-            break
-        if a in used_a or m in used_m:
-            continue
-        used_a.add(a)
-        used_m.add(m)
-        out[a] = ids[m]
-    return out
+def _median(v) -> float:
+    """np.median of a short vector, without its overhead (same value)."""
+    s = sorted(v.tolist())
+    h = len(s) // 2
+    return s[h] if len(s) % 2 else (s[h - 1] + s[h]) / 2
 
 
-def _robust_update(pose, P, o, matched, lm_est, lm_var, lm_n, gate, min_mature: int = 3):
-    """Update the pose on the matched crosses, established ones (min_mature detections) only
-    when there are any; then drop the match that fits worst while any fails the gate."""
-    matched = matched.copy()
-    for _ in range(len(matched)):
-        good = np.flatnonzero(matched >= 0)
-        if len(good) == 0:
-            return pose, P, matched
-        mature = good[lm_n[matched[good]] >= min_mature]
-        use = mature if len(mature) else good
-        vm = lm_var(matched[good])
-        new_pose, new_P = _update(pose, P, lm_est(matched[use]), o.subset(use),
-                                  lm_var(matched[use]))
-        r, _, _ = cross_residual(new_pose, lm_est(matched[good]), o.p[good], o.phi[good],
-                                 marker_jacobian=False)
-        var = np.zeros((len(good), 3))
-        var[:, 0] = o.cov_p[good, 0, 0] + vm
-        var[:, 1] = o.cov_p[good, 1, 1] + vm
-        var[:, 2] = o.sigma_phi[good] ** 2 + _ANGLE_FLOOR2 + vm
-        m2 = np.sum(r * r / var, 1)
-        if m2.max() <= gate:
-            return new_pose, new_P, matched
-        matched[good[np.argmax(m2)]] = -1
-    return pose, P, matched
-
-
-def _update(pose0, P0, lms, o, var_m, iterations: int = 3):
-    """Gauss-Newton on the prior (pose0, P0) plus planar cross residuals: pose and covariance.
-
-    H = P0^-1 + sum_a J_a^T W_a J_a, g = P0^-1 (x - x0) + sum_a J_a^T W_a r_a, x <- x - H^-1 g,
-    W_a = blockdiag((C_a + v_a I)^-1, 1 / (sigma_phi^2 + (0.05 deg)^2 + v_a)) (2 x 2 inverse in
-    closed form).
-    """
-    info0 = _inv3(P0)
-    pose = pose0.copy()
-    n = len(o)
-    W = np.zeros((n, 3, 3))
-    a = o.cov_p[:, 0, 0] + var_m
-    b = o.cov_p[:, 0, 1]
-    d = o.cov_p[:, 1, 1] + var_m
-    det = a * d - b * b
-    W[:, 0, 0], W[:, 0, 1], W[:, 1, 0], W[:, 1, 1] = d / det, -b / det, -b / det, a / det
-    W[:, 2, 2] = 1.0 / (o.sigma_phi ** 2 + _ANGLE_FLOOR2 + var_m)
-    for _ in range(iterations):
-        r, J, _ = cross_residual(pose, lms, o.p, o.phi, marker_jacobian=False)
-        JtW = np.swapaxes(J, 1, 2) @ W  # (n, 3, 3)
-        H = info0 + (JtW @ J).sum(0)
-        dp = pose - pose0
-        dp[2] = _wrap(dp[2])
-        g = info0 @ dp + (JtW @ r[:, :, None]).sum(0)[:, 0]
-        H_inv = _inv3(H)
-        pose = pose - H_inv @ g
-        pose[2] = _wrap(pose[2])
-    return pose, H_inv
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-def _inv3(A) -> np.ndarray:
-    """Inverse of a symmetric positive definite 3 x 3 matrix by cofactors (one frame's pose)."""
-    (a, b, c), (_, d, e), (_, _, f) = A.tolist()
-    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
-    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
-    det = a * c00 + b * c01 + c * c02
-    return np.array([[c00, c01, c02], [c01, c11, c12], [c02, c12, c22]]) / det
-
-
-def _try_loop(camera, pose, rays, sigma_px, sigma_theta, old_xyt, old_ids, glc, opt, reach,
-              cache=None):
+def _try_loop(camera, pose, rays, rows, sigma_px, sigma_theta, p, cov, old_xyt, old_ids, glc,
+              loc_gate, opt, cache):
     """A loop-closure hypothesis (pose, cov, assignment as landmark ids) or None.
 
-    A hypothesis counts at most one inlier per detection, so frames with fewer than
-    ``loop_min_inliers`` detections are not tried (the answer would be None anyway).
-    ``cache`` (a dict kept across frames) holds the last local GlobalLocalizer: consecutive
-    attempts mostly see the same old crosses, and its pair index is reused while they are the
-    same crosses within LOOP_CACHE_M of where they were.
+    rays: every detection's; rows (A,) the frame's detections, sigma_px, sigma_theta (A,) theirs,
+    p (A, 2), cov (A, 2, 2) their ceiling points at h_m. old_xyt (B, 3), old_ids (B,): the old
+    crosses within reach of the window (at least two; the frame has at least
+    ``max(2, loop_min_inliers)`` detections, since a hypothesis counts at most one inlier per
+    detection).
+
+    ``cache`` (a dict kept across frames) holds the last local map: consecutive attempts mostly
+    see the same old crosses, and the map (with its GlobalLocalizer, built when first needed) is
+    reused while they are the same crosses within LOOP_CACHE_M of where they were.
+
+    Before the localizer runs, two necessary conditions of an accepted hypothesis are checked
+    (compiled, with the localizer's tolerances and gate; loc_gate is its inlier gate): some pair
+    of detections matches a pair of the map's crosses in length and relative angle
+    (``pair_match_possible``, else the localizer answers 'lost'), and some three detections can
+    be inliers of one pose (``inlier_triple_possible``, else the best hypothesis has fewer than
+    3 inliers). Nearly all attempts fail one of them (crosses of the neighbouring lane: often
+    only two of them in view), and the answer is the localizer's: None.
     """
-    if len(rays) < max(2, opt.loop_min_inliers):
+    hit = cache.get("gl")
+    if not (hit is not None and np.array_equal(hit[0], old_ids)
+            and np.max(np.abs(hit[1][:, :2] - old_xyt[:, :2])) < LOOP_CACHE_M
+            and np.max(np.abs(quarter_diff(hit[1][:, 2], old_xyt[:, 2]))) < LOOP_CACHE_RAD):
+        hit = cache["gl"] = [old_ids.copy(), old_xyt.copy(), None]
+    sub_ids, sub = hit[0], hit[1]
+    # the detections as the localizer sees them: its pixel and angle sigmas are the medians
+    s_px, s_th = _median(sigma_px), _median(sigma_theta)
+    cov_loc = cov * (s_px / sigma_px)[:, None, None] ** 2  # (A, 2, 2)
+    var_phi, phi = np.full(len(rows), s_th ** 2), rays.phi[rows]  # (A,)
+    var_xy, var_t = glc.map_sigma_xy ** 2, glc.map_sigma_theta ** 2
+    if not _fk.pair_match_possible(p, cov_loc, var_phi, phi, sub, glc.max_pair_dist,
+                                   glc.n_sigma, var_xy, var_t, PAIR_SLACK):
         return None
-    near = np.hypot(*(old_xyt[:, :2] - pose[:2]).T) <= opt.loop_window_m + reach
-    if near.sum() < 2:
+    if opt.loop_min_inliers >= 3 and not _fk.inlier_triple_possible(
+            p, cov_loc, var_phi, phi, sub, loc_gate, var_xy, var_t, PAIR_SLACK):
         return None
-    sub, sub_ids = old_xyt[near], old_ids[near]
-    hit = cache.get("gl") if cache is not None else None
-    if (hit is not None and np.array_equal(hit[0], sub_ids)
-            and np.max(np.abs(hit[1][:, :2] - sub[:, :2])) < LOOP_CACHE_M
-            and np.max(np.abs(quarter_diff(hit[1][:, 2], sub[:, 2]))) < LOOP_CACHE_RAD):
-        gl = hit[2]
-    else:
-        gl = GlobalLocalizer(sub, camera, config=glc)
-        if cache is not None:
-            cache["gl"] = (sub_ids.copy(), sub.copy(), gl)
-    res = gl.localize(rays, float(np.median(sigma_px)),
-                      float(np.median(sigma_theta)))
+    if hit[2] is None:
+        hit[2] = GlobalLocalizer(sub, camera, config=glc)
+    res = hit[2].localize(CeilingRays(rays.a[rows], rays.phi[rows], rays.da_dq[rows]), s_px, s_th)
     if res.status != "ok" or res.best.n_inliers < opt.loop_min_inliers:
         return None
     h = res.best
