@@ -51,24 +51,25 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
         r[:, :2] = (q - uv) / sigma_px[:, None]
         r[:, 2] = quarter_diff(th, theta) / sigma_theta
         return r
-    # one call for the point and the angle's perturbations of the point: the cross's x and y
-    # (and its depth); the orientation's derivative is the model's own (get_angle_gradient)
-    nb = 4 if depth_jacobian else 3
+    # the point with the model's gradients; then only the image angle at the perturbations of
+    # the point: the cross's x and y (and its depth); the orientation's derivative is the
+    # model's own (get_angle_gradient)
+    nb = 3 if depth_jacobian else 2
     Ps = np.concatenate([P] * nb)
     Ls = np.concatenate([L] * nb)
-    Ls[k:2 * k, 0] += FD_STEP
-    Ls[2 * k:3 * k, 1] += FD_STEP
+    Ls[:k, 0] += FD_STEP
+    Ls[k:2 * k, 1] += FD_STEP
     ds = None if d is None else np.concatenate([d] * nb)
     if depth_jacobian:
         if d is None:
             raise ValueError("depth_jacobian needs the crosses' depths")
-        ds[3 * k:] += FD_STEP
-        q, th_all, dq_dpose, dq_dlm, dq_dd, dth_dpsi = camera.project(
-            Ps, Ls, ds, get_gradients=True, get_depth_gradient=True, get_angle_gradient=True)
+        ds[2 * k:] += FD_STEP
+        q, th, dq_dpose, dq_dlm, dq_dd, dth_dpsi = camera.project(
+            P, L, d, get_gradients=True, get_depth_gradient=True, get_angle_gradient=True)
     else:
-        q, th_all, dq_dpose, dq_dlm, dth_dpsi = camera.project(Ps, Ls, ds, get_gradients=True,
-                                                               get_angle_gradient=True)
-    q, th, dq_dpose, dq_dlm, dth_dpsi = q[:k], th_all[:k], dq_dpose[:k], dq_dlm[:k], dth_dpsi[:k]
+        q, th, dq_dpose, dq_dlm, dth_dpsi = camera.project(P, L, d, get_gradients=True,
+                                                           get_angle_gradient=True)
+    th_fd = camera.project(Ps, Ls, ds)[1]  # (nb k,)
     r[:, :2] = (q - uv) / sigma_px[:, None]
     r[:, 2] = quarter_diff(th, theta) / sigma_theta
     J_pose = np.zeros((k, 3, 3))
@@ -76,7 +77,7 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
     J_pose[:, :2, :] = dq_dpose / sigma_px[:, None, None]
     J_lm[:, :2, :2] = dq_dlm / sigma_px[:, None, None]
     for b in range(2):  # d theta_i / d (x_m, y_m), through the lens (zero for a conformal one)
-        J_lm[:, 2, b] = quarter_diff(th_all[(b + 1) * k:(b + 2) * k], th) / FD_STEP
+        J_lm[:, 2, b] = quarter_diff(th_fd[b * k:(b + 1) * k], th) / FD_STEP
     J_lm[:, 2, 2] = dth_dpsi
     # the pose: its x, y enter as minus the cross's; its theta turns psi and moves the point,
     # p = R(theta_r)^T (m - r), dp/dtheta_r = (p_y, -p_x), d theta_i/dp = (d theta_i/dm) R(theta_r)
@@ -91,8 +92,8 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
     if not depth_jacobian:
         return r, J_pose, J_lm
     J_d = np.empty((k, 3))
-    J_d[:, :2] = dq_dd[:k] / sigma_px[:, None]
-    J_d[:, 2] = quarter_diff(th_all[3 * k:], th) / FD_STEP / sigma_theta
+    J_d[:, :2] = dq_dd / sigma_px[:, None]
+    J_d[:, 2] = quarter_diff(th_fd[2 * k:], th) / FD_STEP / sigma_theta
     return r, J_pose, J_lm, J_d
 
 
