@@ -22,9 +22,9 @@ from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocaliz
 from ceilnav.observations import planar_obs
 from ceilnav.odometry import OdometryNoise, predict
 from ceilnav.sim.detections import simulate_detections
-from ceilnav.sim.trajectory import DriveBuilder
 from ceilnav.sim.world import jittered_grid
 from survey.solve import _frontend_kernels as fk
+from test_survey_solve import loop_drive  # the survey tests' loop with heading drift
 from survey.solve.frontend import (PAIR_SLACK, FrontendOptions, _ANGLE_FLOOR2, _odometry_steps,
                                    associate)
 
@@ -269,21 +269,8 @@ def test_associations_round_a_loop_match_the_truth():
     """A loop round a building, back over its start with heading drift, 10 % false detections:
     loop closures happen, every cross of the map with 3 or more detections is one true cross, and
     nearly every true detection is associated with its cross."""
-    rng = np.random.default_rng(2)
-    xyt = jittered_grid(rng, 14, 10, 1.2, 0.2, origin=(0.4, 0.4))
-    b = DriveBuilder([1.0, 1.0, 0.0], fps=10)  # 48 m round: the start is old (recent_m 40 m)
-    for x, y in [(15, 1), (15, 11), (1, 11), (1, 1), (8, 1)]:
-        b.drive_to(x, y)
-    truth = b.build()
-    noise = OdometryNoise(alpha=(0.004, 0.001, 0.0008, 0.0002))
-    odo = [truth[0]]
-    for d in se2.between(truth[:-1], truth[1:]):
-        d = d.copy()
-        d[2] += np.radians(0.15) * np.hypot(d[0], d[1])  # heading drift
-        odo.append(se2.compose(odo[-1], noise.sample(d, rng) if np.abs(d).max() > 0 else d))
-    odo = np.array(odo)
-    det = simulate_detections(CAM, truth, xyt, rng, sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH,
-                              false_rate=0.1)
+    # 48 m round: the start is old (recent_m 40 m)
+    xyt, truth, odo, det, noise = loop_drive(2, bias_deg_per_m=0.15)
     order = np.argsort(det.frame, kind="stable")
     bounds = np.searchsorted(det.frame[order], np.arange(len(odo) + 1))
     frame_rows = [order[bounds[i]:bounds[i + 1]] for i in range(len(odo))]

@@ -43,6 +43,7 @@ import math
 import numba
 import numpy as np
 
+from ceilnav import _kernels as _loc_kernels
 from ceilnav.angles import QUARTER
 
 _HALF = QUARTER / 2
@@ -88,15 +89,10 @@ def predict(pose, P, delta, Q):
     P[2, 2] = p22 + q22
 
 
-@numba.njit(cache=True)
-def cross_factor(x, y, th, c, s, m0, m1, m2, p0, p1, phi, out):
-    """``cross_residual`` of one detection into out (5,): residual (e0, e1, e2) and h (hx, hy)
-    (c, s: cos, sin th; the pose Jacobian is J above, from hx, hy)."""
-    dx, dy = m0 - x, m1 - y
-    hx, hy = c * dx + s * dy, -s * dx + c * dy
-    out[0], out[1] = hx - p0, hy - p1
-    out[2] = (m2 - th - phi + _HALF) % QUARTER - _HALF
-    out[3], out[4] = hx, hy
+# ``cross_residual`` of one detection into out (5,): residual (e0, e1, e2) and h (hx, hy), from
+# (x, y, th, c, s, m0, m1, m2, p0, p1, phi, out) (c, s: cos, sin th; the pose Jacobian is J
+# above): the runtime localizer's own compiled form
+cross_factor = _loc_kernels._linearise
 
 
 @numba.njit(cache=True)
