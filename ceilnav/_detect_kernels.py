@@ -1,32 +1,43 @@
-"""Compiled per-candidate inner loops of the cross detector's refinement (numba, ``cache=True``).
+"""Compiled inner loops of the cross detector: candidate blobs and refinement (numba, ``cache=True``).
 
 A frame has a handful of candidates; written as numpy calls on small arrays, a refinement pass cost
 about 150 calls (~1.7 ms) whatever their number. These kernels are the same formulas as loops,
-compiled. Their numpy specifications are the ``_reference_*`` functions in tests/test_detect.py,
-which checks that they agree to 1e-9 px:
+compiled. Their specifications are the ``_reference_*`` functions in tests/test_detect.py (numpy,
+or OpenCV for the blob labelling and distances), which checks that they agree to 1e-9 px:
 
-=====================  ==============================================================================
-kernel                  what
-=====================  ==============================================================================
-``sample_bilinear``     bilinear grey levels at points, the border replicated (cv2 BORDER_REPLICATE)
-``edge_points``         side-edge profiles of every candidate: 50 % crossing, contrast, median gate
-``fit_bars``            each bar as two parallel lines, 3 robust passes (3 sigma_MAD), refine.py step 2
-``tip_profiles``        the 50 % crossing along each arm's midline (half-lengths) and runs without a tip
-``blob_estimate``       a candidate blob's centre, arm angle, width and length (candidates.py)
-``table_bilinear``      bilinear interpolation in a table (fitspace.py's raw -> fit table, from mrcal)
-``bar_centres``         the centre, bar perpendicularity and arm direction from the two bars
-``arm_lengths``         the median half-length and which tips agree with it
-``pass_scales``         raw px per fit unit, residual, sigma, width and the tip-profile range
-``pass_checks``         the checks that a candidate is a cross, and its score
-=====================  ==============================================================================
+=======================  ============================================================================
+kernel                    what
+=======================  ============================================================================
+``sample_bilinear``       bilinear grey levels at points, the border replicated (cv2 BORDER_REPLICATE)
+``edge_points``           side-edge profiles of every candidate: 50 % crossing, contrast, median gate
+``fit_bars``              each bar as two parallel lines, 3 robust passes (3 sigma_MAD), refine.py step 2
+``tip_profiles``          the 50 % crossing along each arm's midline (half-lengths) and runs without a tip
+``table_bilinear``        bilinear interpolation in a table (fitspace.py's raw -> fit table, from mrcal)
+``bar_centres``           the centre, bar perpendicularity and arm direction from the two bars
+``symmetric_angle``       ``camera.symmetric_arm_angle`` of the raw arm directions
+``arm_lengths``           the median half-length and which tips agree with it
+``pass_scales``           raw px per fit unit, residual, sigma, width and the tip-profile range
+``pass_checks``           the checks that a candidate is a cross, and its score
+``pass_fit``              a pass's steps 1-2 in one call: edge_points, table, fit_bars, bar_centres
+``pass_finish``           a pass's step 3 and checks in one call: angle, scales, tips, arm_lengths, checks
+``duplicates``            estimates within half an arm width of a better one (refine.py, first pass)
+``outline_boxes``         bounding box, area + perimeter of each outline (cv2.boundingRect, contourArea,
+                          arcLength)
+``blob_measure``          one blob (flood fill from an outline pixel), its distances and estimate
+``component_estimates``   labelling (8-connected) and the estimate of each component of cross size
+``chamfer_dt``            cv2.distanceTransform(DIST_L2, 5) of a zero-padded mask, bit for bit
+``half_level_mask``       the mask's pixels above half its 90th-percentile top-hat value (split)
+``blob_estimate``         a candidate blob's centre, arm angle, width and length (candidates.py)
+=======================  ============================================================================
 
-No lens model here: raw pixels -> fit space stays ``ceilnav.detect.fitspace`` (mrcal), called
-between ``edge_points`` and ``fit_bars``. Arrays: K candidates, 4 arms (direction phi + a pi/2),
+No lens model here: raw pixels -> fit space is a table of mrcal unprojections built by
+``ceilnav.detect.fitspace`` (passed in), and fit -> raw (``FitSpace.to_raw``, mrcal.project) runs
+between ``pass_fit`` and ``pass_finish``. Arrays: K candidates, 4 arms (direction phi + a pi/2),
 2 sides (+ then -, normal n = (-sin, cos) of the arm), T profiles per side, S samples per profile.
 
 ``error_model="numpy"``: a division by zero gives inf or NaN as in the numpy forms, not an
 exception. Compiled code is cached in ``__pycache__`` beside this file (NUMBA_CACHE_DIR moves it); a first
-use with an empty cache compiles for a few seconds, later processes load it (``warm_up``).
+use with an empty cache compiles for several seconds, later processes load it (``warm_up``).
 
 Example:
     >>> import numpy as np
@@ -58,6 +69,18 @@ def _bilinear(img, x, y):
     fx, fy = x - j, y - i
     a = (1.0 - fx) * img[i, j] + fx * img[i, j + 1]
     b = (1.0 - fx) * img[i + 1, j] + fx * img[i + 1, j + 1]
+    return (1.0 - fy) * a + fy * b
+
+
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _bilinear_inside(flat, w, x, y):
+    """``_bilinear`` at a point with 0 <= x <= w - 2 and 0 <= y <= h - 2 of the image flat (h w,)
+    (C order, w columns): no clamping, unsigned indices (no negative-index checks)."""
+    j, i = int(x), int(y)
+    fx, fy = x - j, y - i
+    p = np.uintp(i * w + j)
+    a = (1.0 - fx) * flat[p] + fx * flat[p + np.uintp(1)]
+    b = (1.0 - fx) * flat[p + np.uintp(w)] + fx * flat[p + np.uintp(w + 1)]
     return (1.0 - fy) * a + fy * b
 
 
@@ -98,13 +121,39 @@ def _crossing(f, n, thr):
     return i - 1 + frac, found
 
 
+@numba.njit(cache=True, error_model="numpy", inline="always")
+def _before(a, b):
+    """a < b in np.sort's order (NaN last)."""
+    return a < b or (b != b and a == a)
+
+
 @numba.njit(cache=True, error_model="numpy")
 def _lower_median(buf, n):
-    """Lower median of buf[:n] (NaN if n == 0): the sorted value at (n - 1) // 2."""
+    """Lower median of buf[:n] (NaN if n == 0): the sorted value at (n - 1) // 2 (np.sort's
+    order, NaN last), by quickselect in place (buf[:n] is reordered; no allocation)."""
     if n == 0:
         return np.nan
-    s = np.sort(buf[:n])
-    return s[(n - 1) // 2]
+    k = (n - 1) // 2
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = buf[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while _before(buf[i], pivot):
+                i += 1
+            while _before(pivot, buf[j]):
+                j -= 1
+            if i <= j:
+                buf[i], buf[j] = buf[j], buf[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    return buf[k]
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -118,12 +167,15 @@ def edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
     inner/outer levels: means of the first/last 3 samples; edge at the 50 % crossing. An edge is
     valid when crossed (not at the first sample), with contrast >= min_contrast, both profile ends
     inside the image, and within max(1.5, 0.2 W) of the lower median of its side of its arm.
+    Only the samples the result depends on are taken: the first and last 3, and the others up to
+    the first one below the 50 % level.
 
     Returns E (K, 4, 2, T, 2) raw edge points, valid (K, 4, 2, T) bool, and the lower medians over
     the valid profiles of the inner and outer levels (K,) (NaN without any).
     """
     K = c.shape[0]
     h, w = img.shape
+    flat = img.ravel()
     E = np.empty((K, 4, 2, T, 2))
     valid = np.zeros((K, 4, 2, T), np.bool_)
     lin = np.empty(K)
@@ -135,6 +187,7 @@ def edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
     outr = np.empty(8 * T)
     inner_k = np.empty((4, 2, T))
     outer_k = np.empty((4, 2, T))
+    sv = np.empty(S)  # sample offsets along a profile
     for k in range(K):
         Wk = W[k]
         m = 1.5 + 0.15 * Wk
@@ -144,6 +197,8 @@ def edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
         s0 = -0.5 * Wk + 0.5
         step = s_len / (S - 1)
         gate = max(1.5, 0.2 * Wk)
+        for i in range(S):
+            sv[i] = s0 + s_len * (i / (S - 1))
         for a in range(4):
             ang = phi[k] + _QUARTER * a
             dx, dy = math.cos(ang), math.sin(ang)
@@ -155,12 +210,35 @@ def edge_points(img, sign, c, phi, W, L, T, S, min_contrast):
                     t = t0 + (t1 - t0) * (j / (T - 1))
                     bx = c[k, 0] + t * dx + side * (Wk / 2) * nx
                     by = c[k, 1] + t * dy + side * (Wk / 2) * ny
-                    for i in range(S):
-                        s = s0 + s_len * (i / (S - 1))
-                        f[i] = sign * _bilinear(img, bx + s * ox, by + s * oy)
+                    # the levels from the first and last 3 samples, then samples up to the
+                    # first one below the 50 % level only (the rest would not be used); a
+                    # profile inside the image needs no clamping (the same arithmetic)
+                    xa, ya = bx + s0 * ox, by + s0 * oy
+                    xb, yb = bx + (s0 + s_len) * ox, by + (s0 + s_len) * oy
+                    fast = (min(xa, xb) >= 0.0 and max(xa, xb) <= w - 2.0
+                            and min(ya, yb) >= 0.0 and max(ya, yb) <= h - 2.0)
+                    for i in (0, 1, 2, S - 3, S - 2, S - 1):
+                        s = sv[i]
+                        if fast:
+                            f[i] = sign * _bilinear_inside(flat, w, bx + s * ox, by + s * oy)
+                        else:
+                            f[i] = sign * _bilinear(img, bx + s * ox, by + s * oy)
                     inner = (f[0] + f[1] + f[2]) / 3.0
                     outer = (f[S - 3] + f[S - 2] + f[S - 1]) / 3.0
-                    idx, found = _crossing(f, S, 0.5 * (inner + outer))
+                    thr = 0.5 * (inner + outer)
+                    i = 0
+                    while i < S:
+                        if 3 <= i < S - 3:
+                            s = sv[i]
+                            if fast:
+                                f[i] = sign * _bilinear_inside(flat, w, bx + s * ox, by + s * oy)
+                            else:
+                                f[i] = sign * _bilinear(img, bx + s * ox, by + s * oy)
+                        if f[i] < thr:
+                            break
+                        i += 1
+                    idx, found = _crossing(f, min(i + 1, S), thr)
+                    found = found and i < S
                     ok = (found and inner - outer >= min_contrast
                           and _inside(bx + s0 * ox, by + s0 * oy, w, h)
                           and _inside(bx + (s0 + s_len) * ox, by + (s0 + s_len) * oy, w, h))
@@ -391,6 +469,217 @@ def blob_estimate(roi, dt):
     return cx, cy, phi, W, L
 
 
+# OpenCV's DIST_L2 5x5 chamfer weights (float32, as cv2's float path adds them)
+_DT_HV, _DT_DIAG, _DT_LONG = np.float32(1.0), np.float32(1.4), np.float32(2.1969)
+_DT_FAR = np.float32(1e30)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def chamfer_dt(m):
+    """(h, w) float32 distance of each pixel of a 0/1 uint8 mask to the nearest 0, the mask
+    surrounded by a ring of zeros: ``cv2.distanceTransform(pad(m, 0), DIST_L2, 5)`` (the 5x5
+    chamfer, steps 1, 1.4 and 2.1969 added in float32, a forward and a backward raster pass),
+    bit for bit.
+
+    The mask sits in a zero temp with a 3-pixel border (cv2's 2-pixel "far" border beyond the
+    zero ring would only ever offer a 2.1969 step where the ring offers 1 or 1.4, so zeros there
+    change nothing); flat unsigned indices (no negative-index checks).
+    """
+    h, w = m.shape
+    W6 = w + 6
+    t = np.zeros((h + 6) * W6, np.float32)
+    for i in range(h):
+        for j in range(w):
+            if m[i, j] != 0:
+                t[np.uintp((i + 3) * W6 + j + 3)] = _DT_FAR
+    o1, o2 = np.uintp(W6), np.uintp(2 * W6)
+    u1, u2 = np.uintp(1), np.uintp(2)
+    for i in range(h):  # forward pass
+        base = np.uintp((i + 3) * W6 + 3)
+        for j in range(w):
+            p = base + np.uintp(j)
+            if t[p] == 0:
+                continue
+            t0 = min(t[p - o2 - u1], t[p - o2 + u1], t[p - o1 - u2], t[p - o1 + u2]) + _DT_LONG
+            t0 = min(t0, min(t[p - o1 - u1], t[p - o1 + u1]) + _DT_DIAG)
+            t0 = min(t0, min(t[p - o1], t[p - u1]) + _DT_HV)
+            t[p] = t0
+    out = np.empty((h, w), np.float32)
+    for i in range(h - 1, -1, -1):  # backward pass
+        base = np.uintp((i + 3) * W6 + 3)
+        for j in range(w - 1, -1, -1):
+            p = base + np.uintp(j)
+            t0 = t[p]
+            if t0 > _DT_HV:
+                t0 = min(t0, min(t[p + o2 + u1], t[p + o2 - u1], t[p + o1 + u2],
+                                 t[p + o1 - u2]) + _DT_LONG)
+                t0 = min(t0, min(t[p + o1 + u1], t[p + o1 - u1]) + _DT_DIAG)
+                t0 = min(t0, min(t[p + o1], t[p + u1]) + _DT_HV)
+                t[p] = t0
+            out[i, j] = t0
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def outline_boxes(pts, ends):
+    """Per closed outline (points pts (P, 2) integer x, y, outline i ending at ends[i]): bounding
+    box x, y, w, h (``cv2.boundingRect``) and polygon area + perimeter (``cv2.contourArea`` +
+    ``cv2.arcLength(closed)``), (N, 5)."""
+    N = ends.shape[0]
+    out = np.empty((N, 5))
+    start = 0
+    for i in range(N):
+        end = ends[i]
+        x0 = x1 = pts[start, 0]
+        y0 = y1 = pts[start, 1]
+        a2 = 0.0
+        per = 0.0
+        for p in range(start, end):
+            q = p + 1 if p + 1 < end else start
+            xp, yp, xq, yq = float(pts[p, 0]), float(pts[p, 1]), float(pts[q, 0]), float(pts[q, 1])
+            x0, x1 = min(x0, pts[p, 0]), max(x1, pts[p, 0])
+            y0, y1 = min(y0, pts[p, 1]), max(y1, pts[p, 1])
+            a2 += xp * yq - xq * yp
+            per += math.sqrt((xq - xp) ** 2 + (yq - yp) ** 2)
+        out[i, 0], out[i, 1] = x0, y0
+        out[i, 2], out[i, 3] = x1 - x0 + 1, y1 - y0 + 1
+        out[i, 4] = 0.5 * abs(a2) + per
+        start = end
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def half_level_mask(top, m):
+    """(h, w) 0/1 uint8: the pixels of a 0/1 mask m whose uint8 top (h, w) is above half the
+    value at rank ``int(0.9 (n - 1))`` (ascending) of top over the n pixels of the mask
+    (candidates.py's split at half the blob's contrast; a 256-bin histogram gives the rank)."""
+    h, w = m.shape
+    hist = np.zeros(256, np.int64)
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if m[i, j] != 0:
+                hist[top[i, j]] += 1
+                n += 1
+    r = int(0.9 * (n - 1))
+    v = 0
+    acc = hist[0]
+    while acc <= r and v < 255:
+        v += 1
+        acc += hist[v]
+    level = 0.5 * v
+    out = np.zeros((h, w), np.uint8)
+    for i in range(h):
+        for j in range(w):
+            if m[i, j] != 0 and top[i, j] > level:
+                out[i, j] = 1
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _padded_labels(m, x0, y0, h, w):
+    """m[y0:y0+h, x0:x0+w] as a flat int32 buffer with a zero border of 1 pixel ((h + 2) (w + 2),
+    row length w + 2): 1 where nonzero (not yet labelled), 0 elsewhere; and the count of 1s."""
+    Wp = w + 2
+    buf = np.zeros((h + 2) * Wp, np.int32)
+    n = 0
+    for i in range(h):
+        for j in range(w):
+            if m[y0 + i, x0 + j] != 0:
+                buf[np.uintp((i + 1) * Wp + j + 1)] = 1
+                n += 1
+    return buf, n
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _flood(buf, Wp, p0, val, stack):
+    """8-connected flood fill of the 1s of a padded flat buffer (``_padded_labels``) from flat
+    index p0, setting them to val (>= 2); returns the pixel count and the bounding box (i0, j0,
+    i1, j1) in unpadded coordinates."""
+    o = np.uintp(Wp)
+    u = np.uintp(1)
+    top = 0
+    stack[0] = p0
+    buf[np.uintp(p0)] = val
+    n = 0
+    i0 = j0 = 1 << 30
+    i1 = j1 = -1
+    while top >= 0:
+        p = np.uintp(stack[top])
+        top -= 1
+        n += 1
+        i, j = int(p) // Wp - 1, int(p) % Wp - 1
+        i0, i1, j0, j1 = min(i0, i), max(i1, i), min(j0, j), max(j1, j)
+        for q in (p - o - u, p - o, p - o + u, p - u, p + u, p + o - u, p + o, p + o + u):
+            if buf[q] == 1:
+                buf[q] = val
+                top += 1
+                stack[top] = q
+    return n, i0, j0, i1, j1
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _roi_of(buf, Wp, val, i0, j0, h, w):
+    """(h, w) 0/1 uint8: where the padded flat buffer holds val, from unpadded (i0, j0)."""
+    roi = np.zeros((h, w), np.uint8)
+    for i in range(h):
+        base = np.uintp((i0 + i + 1) * Wp + j0 + 1)
+        for j in range(w):
+            if buf[base + np.uintp(j)] == val:
+                roi[i, j] = 1
+    return roi
+
+
+@numba.njit(cache=True, error_model="numpy")
+def blob_measure(mask, x, y, bw, bh, sx, sy, max_area, max_side):
+    """The 8-connected blob of a 0/1 uint8 mask through pixel (sx, sy), inside its bounding box
+    (x, y, bw, bh): roi (bh, bw) 0/1 uint8, its distances ``chamfer_dt(roi)`` (float32), its
+    pixel count, and its ``blob_estimate`` (cx, cy, phi, W, L) in ROI coordinates when its count
+    is <= max_area and its bounding box within max_side and square to a factor 1.67 (the blobs
+    candidates.py takes for a lone cross), else NaN."""
+    Wp = bw + 2
+    buf, nm = _padded_labels(mask, x, y, bh, bw)
+    stack = np.empty(nm + 1, np.int64)
+    n, _, _, _, _ = _flood(buf, Wp, (sy - y + 1) * Wp + sx - x + 1, 2, stack)
+    roi = _roi_of(buf, Wp, 2, 0, 0, bh, bw)
+    dt = chamfer_dt(roi)
+    est = (np.nan, np.nan, np.nan, np.nan, np.nan)
+    if n <= max_area and max(bw, bh) <= max_side and 0.6 * bh <= bw <= 1.67 * bh:
+        est = blob_estimate(roi, dt)
+    return roi, dt, n, est
+
+
+@numba.njit(cache=True, error_model="numpy")
+def component_estimates(m, min_area, max_area, min_side, max_side):
+    """``blob_estimate`` (cx, cy, phi, W, L) of each 8-connected component of a 0/1 uint8 mask
+    (h, w) with min_area <= pixel count <= max_area and min_side <= max(bbox w, h) <= max_side
+    (candidates.py), in mask coordinates, components in raster order of their first pixel: (N, 5)."""
+    h, w = m.shape
+    Wp = w + 2
+    buf, nm = _padded_labels(m, 0, 0, h, w)
+    stack = np.empty(nm + 1, np.int64)
+    res = []
+    val = 1
+    for i in range(h):
+        for j in range(w):
+            p = (i + 1) * Wp + j + 1
+            if buf[np.uintp(p)] != 1:
+                continue
+            val += 1
+            n, i0, j0, i1, j1 = _flood(buf, Wp, p, val, stack)
+            side = max(i1 - i0 + 1, j1 - j0 + 1)
+            if n < min_area or n > max_area or side < min_side or side > max_side:
+                continue
+            roi = _roi_of(buf, Wp, val, i0, j0, i1 - i0 + 1, j1 - j0 + 1)
+            cx, cy, phi, W, L = blob_estimate(roi, chamfer_dt(roi))
+            res.append((cx + j0, cy + i0, phi, W, L))
+    out = np.empty((len(res), 5))
+    for k in range(len(res)):
+        for d in range(5):
+            out[k, d] = res[k][d]
+    return out
+
+
 @numba.njit(cache=True, error_model="numpy")
 def table_bilinear(g, q, step):
     """(N, 2) bilinear interpolation of a table g (gh, gw, 2) sampled every ``step`` pixels, at
@@ -560,6 +849,107 @@ def pass_checks(uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_ag
     return ok, score
 
 
+@numba.njit(cache=True, error_model="numpy")
+def symmetric_angle(d1, d2):
+    """(K,) ``ceilnav.camera.symmetric_arm_angle`` of the raw arm directions d1, d2 (K, 2):
+    ``arg(z1^2 / |z1|^2 + z2^2 / |z2|^2) / 4`` modulo pi/2, with ``z = (dx + i dy)^2``."""
+    K = d1.shape[0]
+    out = np.empty(K)
+    for k in range(K):
+        wr = wi = 0.0
+        for d in (d1, d2):
+            zr, zi = d[k, 0] * d[k, 0] - d[k, 1] * d[k, 1], 2 * d[k, 0] * d[k, 1]
+            q = zr * zr + zi * zi  # z conj(z); 0 gives NaN, as numpy's complex division
+            wr += (zr * zr - zi * zi) / q
+            wi += 2 * zr * zi / q
+        out[k] = (math.atan2(wi, wr) / 4) % _QUARTER
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def pass_fit(img, sign, c, phi, W, L, T, S, min_contrast, lut, lut_step, eps):
+    """Steps 1 and 2 of a refinement pass in one call (refine.py): ``edge_points``, the raw -> fit
+    table (``table_bilinear`` with fitspace.py's table) on the edge points, ``fit_bars``,
+    ``bar_centres``; and the fit-space points whose raw images give the centre and the arm
+    directions: P (5K, 2) = xc, xc + eps u1, xc - eps u1, xc + eps u2, xc - eps u2, with
+    u2 = (-u1y, u1x). Returns P, xc (K, 2), perp, det (K,), off, cnt (K, 2, 2), ssr, lin, lout (K,).
+    """
+    K = c.shape[0]
+    E, valid, lin, lout = edge_points(img, sign, c, phi, W, L, T, S, min_contrast)
+    X = table_bilinear(lut, E.reshape((K * 8 * T, 2)), lut_step).reshape((K, 4, 2, T, 2))
+    n, off, cnt, ssr = fit_bars(X, valid)
+    xc, u1, perp, det = bar_centres(n, off)
+    P = np.empty((5 * K, 2))
+    for k in range(K):
+        u2x, u2y = -u1[k, 1], u1[k, 0]
+        for d in range(2):
+            P[k, d] = xc[k, d]
+        P[K + k, 0], P[K + k, 1] = xc[k, 0] + eps * u1[k, 0], xc[k, 1] + eps * u1[k, 1]
+        P[2 * K + k, 0], P[2 * K + k, 1] = xc[k, 0] - eps * u1[k, 0], xc[k, 1] - eps * u1[k, 1]
+        P[3 * K + k, 0], P[3 * K + k, 1] = xc[k, 0] + eps * u2x, xc[k, 1] + eps * u2y
+        P[4 * K + k, 0], P[4 * K + k, 1] = xc[k, 0] - eps * u2x, xc[k, 1] - eps * u2y
+    return P, xc, perp, det, off, cnt, ssr, lin, lout
+
+
+@numba.njit(cache=True, error_model="numpy")
+def pass_finish(img, sign, raw, xc, perp, det, off, cnt, ssr, lin, lout, lut, lut_step, eps, T,
+                inflation, r_cap, ratio_min, max_resid, perp_max, min_frac, w_range, l_range,
+                r_range, margin):
+    """Step 3 and the checks of a refinement pass in one call (refine.py), from the raw images
+    raw (5K, 2) of ``pass_fit``'s P: centre uv, arm directions ``d = (raw+ - raw-) / 2 eps``,
+    ``symmetric_angle``, ``pass_scales``, ``tip_profiles`` (thresholds 0.5 (lin + lout), 1e9
+    where not finite; samples to about half a pixel, at most 64), the tips' half-lengths in fit
+    space (``table_bilinear``) times the scale, ``arm_lengths``, ``pass_checks``.
+    Returns uv (K, 2), theta, sigma, score, width, length (K,), ok (K,) bool."""
+    K = xc.shape[0]
+    uv = raw[:K].copy()
+    d1 = (raw[K:2 * K] - raw[2 * K:3 * K]) / (2 * eps)
+    d2 = (raw[3 * K:4 * K] - raw[4 * K:5 * K]) / (2 * eps)
+    theta = symmetric_angle(d1, d2)
+    scale, resid, sigma, width, r_min, r_max, n_in = pass_scales(
+        d1, d2, cnt, ssr, det, off, inflation, r_cap, ratio_min)
+    span = -np.inf
+    for k in range(K):
+        span = max(span, r_max[k] - r_min[k])
+    R = min(int(math.ceil(span / 0.5)) + 2, 64)
+    thr = np.empty(K)
+    for k in range(K):
+        v = 0.5 * (lin[k] + lout[k])
+        thr[k] = v if math.isfinite(v) else 1e9
+    half, found, cont, tip = tip_profiles(img, sign, uv, theta, r_min, r_max, R, thr)
+    tf = table_bilinear(lut, tip.reshape((K * 4, 2)), lut_step)
+    half_px = np.empty((K, 4))
+    for k in range(K):
+        for a in range(4):
+            ex, ey = tf[4 * k + a, 0] - xc[k, 0], tf[4 * k + a, 1] - xc[k, 1]
+            half_px[k, a] = math.sqrt(ex * ex + ey * ey) * scale[k]
+    hmed, n_agree, n_ends, reach = arm_lengths(half_px, half, found, cont)
+    ok, score = pass_checks(uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_agree,
+                            n_ends, T, img.shape, max_resid, perp_max, min_frac, w_range, l_range,
+                            r_range, margin)
+    return uv, theta, sigma, score, width, 2 * hmed, ok
+
+
+@numba.njit(cache=True, error_model="numpy")
+def duplicates(uv, score, width, live):
+    """(K,) True for live estimates within half an arm width (the larger of the two) of a live
+    one ranked before them: by higher score, ties by lower index (refine.py)."""
+    K = uv.shape[0]
+    out = np.zeros(K, np.bool_)
+    for i in range(K):
+        if not live[i]:
+            continue
+        for j in range(K):
+            if j == i or not live[j]:
+                continue
+            if score[j] > score[i] or (score[j] == score[i] and j < i):
+                d = math.hypot(uv[i, 0] - uv[j, 0], uv[i, 1] - uv[j, 1])
+                if d <= 0.5 * max(width[i], width[j]):
+                    out[i] = True
+                    break
+    return out
+
+
 def warm_up():
     """Compile (or load from the cache) every kernel with the argument types the detector uses."""
     img = np.zeros((8, 8), np.uint8)
@@ -579,3 +969,14 @@ def warm_up():
     rg = (1.0, 2.0)
     pass_checks(two, one, h4, one, c22, one, one, c22, one, one, np.ones(1, np.int64),
                 np.ones(1, np.int64), 4, (8, 8), 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
+    # the calls the detector makes (candidates.py, refine.py)
+    lut = np.zeros((2, 2, 2))
+    P, xc, perp, det, off, cnt, ssr, lin, lout = pass_fit(
+        img, 1.0, c, one * 0.1, one * 2.0, one * 6.0, 4, 8, 1.0, lut, 4.0, 0.5)
+    pass_finish(img, 1.0, P, xc, perp, det, off, cnt, ssr, lin, lout, lut, 4.0, 0.5, 4, 2.5,
+                10.0, 0.1, 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
+    duplicates(c, one, one, np.ones(1, np.bool_))
+    blob_measure(img, 0, 0, 3, 3, 0, 0, 10.0, 10.0)
+    component_estimates(img, 1.0, 10.0, 1.0, 10.0)
+    half_level_mask(img, img)
+    outline_boxes(np.zeros((4, 2), np.int32), np.array([4]))

@@ -1,10 +1,11 @@
 """detect_crosses on rendered frames, scored against frame_truth (Camera.project)."""
 
+import cv2
 import numpy as np
 import pytest
 
 from ceilnav.angles import quarter_diff
-from ceilnav.camera import Camera, Mount
+from ceilnav.camera import Camera, Mount, symmetric_arm_angle
 from ceilnav.detect import DetectorConfig, Detections, detect_crosses
 from ceilnav.sim.frames import match, random_camera, random_frame
 from ceilnav.sim.scene import CeilingScene
@@ -500,15 +501,132 @@ def test_kernels_edge_points_and_bar_fits_match_numpy():
             np.testing.assert_allclose(a, b, atol=1e-9)
 
 
-def test_kernel_checks_match_numpy(monkeypatch):
-    """pass_checks on the arguments of real refinement passes, and on perturbed copies."""
+def _reference_pass_fit(img, sign, c, phi, W, L, T, S, min_contrast, lut, step, eps):
+    """pass_fit as separate kernels and numpy (the former refine._pass, steps 1 and 2)."""
+    E, valid, lin, lout = _dk.edge_points(img, sign, c, phi, W, L, T, S, min_contrast)
+    X = _reference_table_bilinear(lut, E.reshape(-1, 2), step).reshape(E.shape)
+    n, off, cnt, ssr = _dk.fit_bars(X, valid)
+    xc, u1, perp, det = _dk.bar_centres(n, off)
+    u2 = np.stack([-u1[:, 1], u1[:, 0]], -1)
+    P = np.concatenate([xc, xc + eps * u1, xc - eps * u1, xc + eps * u2, xc - eps * u2])
+    return P, xc, perp, det, off, cnt, ssr, lin, lout
+
+
+def _reference_pass_finish(img, sign, raw, xc, perp, det, off, cnt, ssr, lin, lout, lut, step,
+                           eps, T, inflation, r_cap, ratio_min, *limits):
+    """pass_finish as separate kernels and numpy (the former refine._pass, step 3 and checks):
+    its outputs, and the arguments it gives pass_checks."""
+    K = len(xc)
+    raw = raw.reshape(5, K, 2)
+    uv = raw[0]
+    d1, d2 = (raw[1] - raw[2]) / (2 * eps), (raw[3] - raw[4]) / (2 * eps)
+    theta = symmetric_arm_angle(d1, d2)
+    scale, resid, sigma, width, r_min, r_max, n_in = _dk.pass_scales(
+        d1, d2, cnt, ssr, det, off, inflation, r_cap, ratio_min)
+    R = min(int(np.ceil(np.max(r_max - r_min) / 0.5)) + 2, 64)
+    thr = 0.5 * (lin + lout)
+    thr = np.where(np.isfinite(thr), thr, 1e9)
+    half, found, cont, tip = _dk.tip_profiles(img, sign, uv, theta, r_min, r_max, R, thr)
+    tf = _reference_table_bilinear(lut, tip.reshape(-1, 2), step).reshape(K, 4, 2)
+    half_px = np.linalg.norm(tf - xc[:, None], axis=-1) * scale[:, None]
+    hmed, n_agree, n_ends, reach = _dk.arm_lengths(half_px, half, found, cont)
+    checks = (uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_agree, n_ends, T,
+              img.shape, *limits)
+    ok, score = _dk.pass_checks(*checks)
+    return (uv, theta, sigma, score, width, 2 * hmed, ok), checks
+
+
+def _recorded_passes(monkeypatch, seed, camera=True):
+    """(pass_fit args, pass_fit out, pass_finish args, pass_finish out) of a real refinement."""
     from ceilnav.detect.refine import refine
 
-    img, cam, cfg, *_ = _kernel_case(42)
-    seen = []
+    img, cam, cfg, *_ = _kernel_case(seed)
+    calls = {"pass_fit": [], "pass_finish": []}
+    for name in calls:
+        kernel = getattr(_dk, name)
+        monkeypatch.setattr(_dk, name, lambda *a, _k=kernel, _n=name: (
+            calls[_n].append((a, _k(*a))), calls[_n][-1][1])[1])
+    with np.errstate(all="ignore"):
+        refine(img, -1.0, _cand.find_candidates(255 - img, cfg), cfg,
+               FitSpace(cam if camera else None))
+    monkeypatch.undo()
+    return calls
+
+
+@pytest.mark.parametrize("camera", [True, False])
+def test_kernel_passes_match_the_separate_kernels(monkeypatch, camera):
+    """pass_fit and pass_finish are the separate kernels and numpy steps composed (1e-9)."""
+    calls = _recorded_passes(monkeypatch, 42, camera)
+    assert len(calls["pass_fit"]) >= 2 and len(calls["pass_finish"]) == len(calls["pass_fit"])
+    with np.errstate(all="ignore"):
+        for args, out in calls["pass_fit"]:
+            for a, b in zip(out, _reference_pass_fit(*args)):
+                np.testing.assert_allclose(a, b, atol=1e-9)
+        n_ok = 0
+        for args, out in calls["pass_finish"]:
+            ref, _ = _reference_pass_finish(*args)
+            assert np.array_equal(out[-1], ref[-1])
+            for a, b in zip(out[:-1], ref[:-1]):
+                np.testing.assert_allclose(a, b, atol=1e-9)
+            n_ok += int(out[-1].sum())
+    assert n_ok > 0
+    # without a camera the fit space is the raw image: the one-cell identity table is exact
+    q = np.random.default_rng(1).uniform(-60, 700, (200, 2))
+    np.testing.assert_allclose(_dk.table_bilinear(FitSpace().table, q, FitSpace().table_step), q,
+                               atol=1e-12)
+
+
+def test_kernel_angle_and_duplicates_match_numpy():
+    rng = np.random.default_rng(11)
+    d1, d2 = rng.normal(0, 1, (2, 300, 2))
+    d1[0] = 0.0
+    with np.errstate(all="ignore"):
+        np.testing.assert_allclose(_dk.symmetric_angle(d1, d2), symmetric_arm_angle(d1, d2),
+                                   atol=1e-12)
+    for t in range(20):
+        K = int(rng.integers(1, 12))
+        uv = rng.uniform(0, 30, (K, 2))
+        score = rng.integers(0, 4, K) / 4.0  # ties
+        width = rng.uniform(3, 12, K)
+        live = rng.random(K) < 0.8
+        assert np.array_equal(_dk.duplicates(uv, score, width, live),
+                              _reference_duplicates(uv, score, width, live))
+
+
+def test_kernel_outlines_and_medians_match_opencv_and_numpy():
+    img = _kernel_case(41)[0]
+    mask = (255 - img > 120).astype(np.uint8)
+    cs, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+    got = _dk.outline_boxes(np.concatenate(cs).reshape(-1, 2), np.cumsum([len(c) for c in cs]))
+    ref = np.array([list(cv2.boundingRect(c)) + [cv2.contourArea(c) + cv2.arcLength(c, True)]
+                    for c in cs])
+    assert len(cs) >= 5 and np.array_equal(got[:, :4], ref[:, :4])
+    np.testing.assert_allclose(got[:, 4], ref[:, 4], rtol=1e-5)  # cv2 sums the perimeter in float32
+    rng = np.random.default_rng(2)
+    for t in range(300):  # quickselect: np.sort's lower median, NaN last, ties
+        n = int(rng.integers(0, 90))
+        b = rng.integers(0, 6, n).astype(float) if t % 2 else rng.normal(size=n)
+        if t % 5 == 0 and n:
+            b[rng.random(n) < 0.3] = np.nan
+        ref_m = np.sort(b)[(n - 1) // 2] if n else np.nan
+        np.testing.assert_equal(_dk._lower_median(b.copy(), n), ref_m)
+
+
+def _reference_duplicates(uv, score, width, live):
+    d = np.hypot(*(uv[:, None] - uv[None]).transpose(2, 0, 1))  # (K, K)
+    order = np.lexsort((np.arange(len(uv)), -score))  # best first, ties by index
+    rank = np.empty(len(uv), int)
+    rank[order] = np.arange(len(uv))
+    near = (d <= 0.5 * np.fmax(width[:, None], width[None])) & live[None] & live[:, None]
+    return (near & (rank[None] < rank[:, None])).any(1)
+
+
+def test_kernel_checks_match_numpy(monkeypatch):
+    """pass_checks on the arguments of real refinement passes, and on perturbed copies."""
+    calls = _recorded_passes(monkeypatch, 42)
+    with np.errstate(all="ignore"):
+        seen = [_reference_pass_finish(*args)[1] for args, _ in calls["pass_finish"]]
     kernel = _dk.pass_checks
-    monkeypatch.setattr(_dk, "pass_checks", lambda *a: (seen.append(a), kernel(*a))[1])
-    refine(img, -1.0, _cand.find_candidates(255 - img, cfg), cfg, FitSpace(cam))
     rng = np.random.default_rng(5)
     n_ok = n_all = 0
     for args in seen:
@@ -559,9 +677,55 @@ def test_kernels_tips_blobs_and_table_match_numpy():
     # blob estimates, on the candidate search's own blobs
     mask = (255 - img > 120).astype(np.uint8)
     n_blobs = 0
-    for roi, x, y in _cand._blobs(mask, 30.0, 5.0):
-        dt = _cand._dist(roi)
-        np.testing.assert_allclose(_dk.blob_estimate(roi, dt), _reference_blob_estimate(roi, dt),
-                                   atol=1e-9)
+    n_est = 0
+    for roi, dt, area, est, x, y in _cand._blobs(mask, 30.0, 5.0):
+        ref_roi = _reference_blob(mask, x, y, roi.shape[1], roi.shape[0])
+        assert np.array_equal(roi, ref_roi) and area == int(ref_roi.sum())
+        assert np.array_equal(dt, _cand._dist(roi))
+        ref = _reference_blob_estimate(roi, dt)
+        np.testing.assert_allclose(_dk.blob_estimate(roi, dt), ref, atol=1e-9)
+        bh, bw = roi.shape
+        if 0.6 * bh <= bw <= 1.67 * bh:  # estimated: what a lone cross looks like
+            np.testing.assert_allclose(est, ref, atol=1e-9)
+            n_est += 1
+        else:
+            assert np.isnan(est).all()
         n_blobs += 1
-    assert n_blobs >= 3
+    assert n_blobs >= 3 and n_est >= 2
+
+
+def _reference_blob(mask, x, y, bw, bh):
+    """The largest 8-connected component of mask[y:y+bh, x:x+bw] whose bounding box is the ROI's."""
+    n, lab, st, _ = cv2.connectedComponentsWithStats(np.ascontiguousarray(mask[y:y + bh, x:x + bw]),
+                                                     connectivity=8)
+    full = [i for i in range(1, n) if tuple(st[i, :4]) == (0, 0, bw, bh)]
+    i = max(full, key=lambda i: st[i, 4])
+    return (lab == i).astype(np.uint8)
+
+
+def test_kernel_distances_and_components_match_opencv():
+    """chamfer_dt is cv2's 5x5 chamfer on the zero-padded mask, bit for bit; component_estimates
+    labels as connectedComponentsWithStats (8-connectivity) and estimates as blob_estimate."""
+    rng = np.random.default_rng(7)
+    for t in range(60):
+        h, w = rng.integers(1, 70, 2)
+        m = (rng.random((h, w)) < rng.uniform(0.3, 0.97)).astype(np.uint8)
+        if t % 2:
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8))
+        assert np.array_equal(_dk.chamfer_dt(m), _cand._dist(m))
+    img = _kernel_case(41)[0]
+    blobs = cv2.dilate((rng.random((90, 120)) < 0.01).astype(np.uint8), np.ones((5, 5), np.uint8))
+    masks = [(255 - img > 120).astype(np.uint8), blobs | (rng.random((90, 120)) < 0.2)]
+    for m in masks:
+        got = _dk.component_estimates(m, 12.0, 2000.0, 4.0, 200.0)
+        n, lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        ref = []
+        for i in range(1, n):
+            x, y, bw, bh, area = st[i]
+            if 12 <= area <= 2000 and 4 <= max(bw, bh) <= 200:
+                roi = (lab[y:y + bh, x:x + bw] == i).astype(np.uint8)
+                cx, cy, phi, W, L = _reference_blob_estimate(roi, _cand._dist(roi))
+                ref.append((cx + x, cy + y, phi, W, L))
+        assert len(ref) >= 3 and got.shape == (len(ref), 5)
+        np.testing.assert_allclose(got[np.lexsort(got.T[::-1])], np.array(ref)[np.lexsort(np.array(ref).T[::-1])],
+                                   atol=1e-9)

@@ -10,18 +10,25 @@ On an image where the markers are bright (a dark-polarity image is inverted firs
    of it (a bright cross on a brighter panel loses the part on the panel);
 2. threshold ``top-hat > threshold_offset``, opening with a square of 0.6 x the smallest arm
    width: tile-grid lines and cables thinner than that vanish;
-3. blobs (outer outlines, findContours): one of cross size, square bounding box (a cross is
-   symmetric under a quarter turn) and cross shape is a candidate. Any other one with something as
-   thick as a cross centre in it (a cross crossed by a cable or tile lines wider than the opening,
-   or joined to a fixture) is split at full resolution: openings with 0.6 x its own widest
-   width and with 0.85 x the smallest arm width, and the blob at half its top-hat contrast
-   (the blurred bridge to a dimmer fixture breaks); the parts of cross shape are candidates
-   (duplicates are suppressed after refinement).
+3. blobs (outer outlines, findContours; their boxes and sizes in one compiled call): one of
+   cross size, square bounding box (a cross is symmetric under a quarter turn) and cross shape is
+   a candidate. Any other one with something as thick as a cross centre in it (a cross crossed by
+   a cable or tile lines wider than the opening, or joined to a fixture) is split at full
+   resolution: openings with 0.6 x its own widest width and with 0.85 x the smallest arm width,
+   and the blob at half its top-hat contrast (the blurred bridge to a dimmer fixture breaks); the
+   parts of cross shape are candidates (duplicates are suppressed after refinement).
 
 For each candidate: the deepest point of the blob (distance transform), and the arm angle as a
 circular mean of 4 phi over its pixels
 (weights r^2; a cross's second moments are isotropic and tell nothing). The width and length come
 from the area ``A = 2 L W - W^2`` and the extent along the arms. Refinement (refine.py) does the rest.
+
+The per-blob work is compiled (``ceilnav._detect_kernels``): ``blob_measure`` fills a blob from
+an outline pixel inside its box (8-connected), computes its distances (the exact values of
+``cv2.distanceTransform(DIST_L2, 5)``) and, for a lone-cross-shaped blob only, its estimate;
+``component_estimates`` labels a split's opened mask and estimates its parts of cross size;
+``half_level_mask`` gives the split's half-contrast mask. The image-wide top-hat, threshold,
+opening and outlines, and the openings of a split, stay OpenCV's (vectorised).
 
 Example:
     >>> import numpy as np, cv2
@@ -92,15 +99,14 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
                 and 0.6 * rlo <= W / L <= 1.5 * rhi)
 
     out = []
-    for roi, x, y in _blobs(mask, a_lo, side_lo):
+    for roi, dt, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
         bh, bw = roi.shape
-        area = int(np.count_nonzero(roi))
-        dt = _dist(roi)
         if dt.max() < 0.5 * Wmin:  # nothing in it is as thick as a cross's centre (0.71 W)
             continue
-        # a lone cross has a square bounding box (it is symmetric under a quarter turn)
-        if area <= a_hi and max(bw, bh) <= side_hi and 0.6 * bh <= bw <= 1.67 * bh:
-            e = _estimate(roi, dt, x, y)
+        # a lone cross has a square bounding box (it is symmetric under a quarter turn): the
+        # blobs that _blobs estimated
+        if est[0] == est[0]:
+            e = (est[0] + x, est[1] + y, est[2], est[3], est[4])
             if plausible(e):
                 out.append(e)
                 continue
@@ -116,9 +122,11 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
             near[y * s - Y0:(y + bh) * s - Y0, x * s - X0:(x + bw) * s - X0] = cv2.resize(
                 roi, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
             m &= cv2.dilate(near, _rect(2 * s + 1))
+            dm = _dist(m)
         else:
-            X0, Y0, m, sub = x, y, roi, top[y:y + bh, x:x + bw]
-        for e in _split(m, sub, X0, Y0, k2_f, s * s * a_lo, s * s * a_hi, s * side_lo, s * side_hi):
+            X0, Y0, m, sub, dm = x, y, roi, top[y:y + bh, x:x + bw], dt
+        for e in _split(m, dm, sub, X0, Y0, k2_f, s * s * a_lo, s * s * a_hi, s * side_lo,
+                        s * side_hi):
             e = ((e[0] + 0.5) / s - 0.5, (e[1] + 0.5) / s - 0.5, e[2], e[3] / s, e[4] / s)
             if plausible(e):
                 out.append(e)
@@ -131,61 +139,65 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
     return Candidates(centre, arr[:, 2], arr[:, 3] * s, arr[:, 4] * s)
 
 
-def _split(m0: np.ndarray, top: np.ndarray, x0: int, y0: int, k_min: int, a_lo, a_hi,
-           side_lo, side_hi):
+def _split(m0: np.ndarray, dt: np.ndarray, top: np.ndarray, x0: int, y0: int, k_min: int, a_lo,
+           a_hi, side_lo, side_hi):
     """Estimates of the cross-like parts of a 0/1 mask at offset (x0, y0), after openings.
 
-    top: the top-hat image over the mask. Three tries: openings with 0.6 / 0.71 of the deepest
-    distance (the width of the widest thing in the blob, normally the cross: what is much thinner
-    goes) and with k_min (from the smallest expected width, for a cross merged with something
+    dt: the mask's distances (``_dist``); top: the top-hat image over the mask. Three tries:
+    openings with 0.6 / 0.71 of the deepest distance (the width of the widest thing in the blob,
+    normally the cross: what is much thinner goes) and with k_min (from the smallest expected width, for a cross merged with something
     wider); and the mask at half the blob's top contrast (a cross joined to a dimmer fixture or
     panel corner by the blur between them comes apart), opened with k_min.
     """
-    dt = _dist(m0)
     kcs = {int(round(0.6 * float(dt.max()) / 0.71)), int(k_min)}
     out = []
     for kc in sorted(kcs):
         if kc >= 2:
             out += _components(cv2.morphologyEx(m0, cv2.MORPH_OPEN, _rect(kc)), x0, y0, a_lo,
                                a_hi, side_lo, side_hi)
-    vals = top[m0 > 0]
-    level = 0.5 * float(np.partition(vals, int(0.9 * (len(vals) - 1)))[int(0.9 * (len(vals) - 1))])
-    hi = ((top > level) & (m0 > 0)).astype(np.uint8)
+    hi = _k.half_level_mask(np.ascontiguousarray(top), m0)  # top > half its 90th percentile
     out += _components(cv2.morphologyEx(hi, cv2.MORPH_OPEN, _rect(max(2, int(k_min)))), x0, y0,
                        a_lo, a_hi, side_lo, side_hi)
     return out
 
 
 def _components(m, x0, y0, a_lo, a_hi, side_lo, side_hi):
-    """Estimates of the components of a 0/1 mask of cross area and extent."""
-    out = []
-    for roi, x, y in _blobs(m, 0.6 * a_lo, side_lo * 0.7):
-        bw, bh = roi.shape[1], roi.shape[0]
-        if int(np.count_nonzero(roi)) <= a_hi and max(bw, bh) <= side_hi:
-            out.append(_estimate(roi, _dist(roi), x0 + x, y0 + y))
-    return out
+    """Estimates (cx, cy, phi, W, L) of the 8-connected components of a 0/1 mask of cross area
+    and extent (one compiled call: labelling, distances and estimates)."""
+    est = _k.component_estimates(m, 0.6 * a_lo, a_hi, 0.7 * side_lo, side_hi)  # (N, 5)
+    est[:, 0] += x0
+    est[:, 1] += y0
+    return [tuple(e) for e in est]
 
 
-def _blobs(mask: np.ndarray, a_lo: float, side_lo: float):
-    """(roi 0/1, x, y) of each 8-connected blob of a 0/1 mask with at least this area and extent.
+def _blobs(mask: np.ndarray, a_lo: float, side_lo: float, a_hi: float = np.inf,
+           side_hi: float = np.inf):
+    """(roi 0/1, dt, area, estimate, x, y) of each 8-connected blob of a 0/1 mask with at least
+    this area (pixels) and extent; the estimate (NaN otherwise) of those with at most a_hi pixels,
+    a bounding box within side_hi and square to a factor 1.67 (what a lone cross looks like).
 
-    From the outer outlines (two-level hierarchy: a blob inside another's hole is still top
-    level): much faster than labelling the whole image. A blob's roi holds its outline filled and
-    ANDed with the mask, so its holes stay holes (anything inside them is kept with it).
+    Found by their outer outlines (findContours, two-level hierarchy: a blob inside another's
+    hole is still top level), much faster than labelling the whole image; then one compiled call
+    per blob (``_detect_kernels.blob_measure``) fills it from an outline pixel inside its bounding
+    box and returns its distances (``_dist``) and ``blob_estimate`` (ROI coordinates).
     """
     cs, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    for ci, cont in enumerate(cs):
-        if hier[0, ci, 3] >= 0:
-            continue
-        x, y, bw, bh = cv2.boundingRect(cont)
-        # the polygon through the outline's pixel centres is about half a perimeter smaller
-        if max(bw, bh) < side_lo or cv2.contourArea(cont) + cv2.arcLength(cont, True) < a_lo:
-            continue
-        roi = np.zeros((bh, bw), np.uint8)
-        cv2.drawContours(roi, [cont], -1, 1, -1, offset=(-x, -y))
-        roi &= mask[y:y + bh, x:x + bw]
-        if np.count_nonzero(roi) >= a_lo:
-            yield roi, x, y
+    if not cs:
+        return
+    outer = [cs[i] for i in np.flatnonzero(hier[0, :, 3] < 0).tolist()]  # outer outlines
+    pts = np.concatenate(outer).reshape(-1, 2)  # (P, 2) int32 x, y
+    ends = np.cumsum([len(c) for c in outer])
+    # bounding boxes (x, y, w, h), area + perimeter of each outline's polygon: (N, 5); the
+    # polygon through the outline's pixel centres is about half a perimeter smaller than the blob
+    box = _k.outline_boxes(pts, ends)
+    keep = (np.maximum(box[:, 2], box[:, 3]) >= side_lo) & (box[:, 4] >= a_lo)
+    for i in np.flatnonzero(keep).tolist():
+        x, y, bw, bh = (int(v) for v in box[i, :4])
+        sx, sy = outer[i][0, 0]
+        roi, dt, area, est = _k.blob_measure(mask, x, y, bw, bh, int(sx), int(sy), float(a_hi),
+                                             float(side_hi))
+        if area >= a_lo:
+            yield roi, dt, area, est, x, y
 
 
 def _reduce(img: np.ndarray, s: int) -> np.ndarray:
@@ -209,14 +221,3 @@ def _dist(m: np.ndarray) -> np.ndarray:
 
 def _rect(k: int) -> np.ndarray:
     return cv2.getStructuringElement(cv2.MORPH_RECT, (int(k), int(k)))
-
-
-def _estimate(roi: np.ndarray, dt: np.ndarray, x0: int, y0: int):
-    """(cx, cy, phi, W, L) of a blob given as a 0/1 ROI at offset (x0, y0), dt its distances.
-
-    The centre is the deepest point of the blob (a cross's centre is 0.71 W from the background,
-    its arms 0.5 W), robust to an arm trimmed by a panel or a cable stub, unlike the centroid
-    (``ceilnav._detect_kernels.blob_estimate``).
-    """
-    cx, cy, phi, W, L = _k.blob_estimate(roi, dt)
-    return cx + x0, cy + y0, phi, W, L

@@ -1,7 +1,7 @@
 """detect_crosses: find the cross markers in a grey image, with sub-pixel centres.
 
-Pipeline (see docs/detector.md): candidates (adaptive threshold, opening, connected components,
-cleaning of blobs merged with light panels) -> refinement from the arm edges, fitted in the camera's
+Pipeline (see docs/detector.md): candidates (white top-hat, threshold, opening, blobs, splitting
+of blobs merged with cables or fixtures) -> refinement from the arm edges, fitted in the camera's
 undistorted ceiling space when a camera is given -> checks -> duplicate suppression.
 
 Example:
@@ -19,8 +19,10 @@ Example:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from ceilnav.detect.candidates import find_candidates
@@ -76,7 +78,7 @@ def detect_crosses(image: np.ndarray, config: DetectorConfig = DetectorConfig(),
     signs = {"dark": [-1], "bright": [1], "auto": [-1, 1]}[config.polarity]
     parts = []
     for sg in signs:
-        work = img if sg > 0 else 255 - img
+        work = img if sg > 0 else cv2.bitwise_not(img)  # 255 - img
         cand = find_candidates(work, config)
         r = refine(img, float(sg), cand, config, space)
         k = r.ok
@@ -92,9 +94,10 @@ def detect_crosses(image: np.ndarray, config: DetectorConfig = DetectorConfig(),
 
 def _suppress(uv, score, width) -> np.ndarray:
     """Indices kept after dropping detections within one arm width of a better one."""
-    order = np.argsort(-score, kind="stable")
+    order = np.argsort(-score, kind="stable").tolist()
+    u, v, w = uv[:, 0].tolist(), uv[:, 1].tolist(), width.tolist()
     kept: list[int] = []
     for i in order:
-        if all(np.hypot(*(uv[i] - uv[j])) > max(width[i], width[j]) for j in kept):
+        if all(math.hypot(u[i] - u[j], v[i] - v[j]) > max(w[i], w[j]) for j in kept):
             kept.append(i)
     return np.array(sorted(kept), int)

@@ -30,6 +30,7 @@ from ceilnav import _detect_kernels as _k
 
 _LUT_CACHE: dict = {}
 LUT_STEP = 4  # pixels between exact mrcal unprojections; bilinear in between (error < 1e-3 px)
+_IDENTITY = np.array([[[0.0, 0.0], [LUT_STEP, 0.0]], [[0.0, LUT_STEP], [LUT_STEP, LUT_STEP]]])
 
 
 class FitSpace:
@@ -38,6 +39,9 @@ class FitSpace:
     Raw -> fit uses a table of exact mrcal unprojections every LUT_STEP pixels (built once per
     lens, cached) with bilinear interpolation (``ceilnav._detect_kernels.table_bilinear``); the lens mapping is smooth enough that this is
     exact to well under a thousandth of a pixel. Fit -> raw is mrcal.project (closed form).
+    ``table`` and ``table_step`` are what the compiled refinement passes interpolate; without a
+    camera the table is one cell of the identity, extrapolated linearly (bilinear reproduces it
+    exactly).
     """
 
     def __init__(self, camera=None):
@@ -46,6 +50,9 @@ class FitSpace:
             self.f = camera.focal_px
             self.R = camera.R_robot_cam
             self._lut = _lut(camera)
+        else:  # identity: one cell, extrapolated linearly everywhere (bilinear is exact on it)
+            self._lut = _IDENTITY
+        self.table, self.table_step = self._lut, float(LUT_STEP)  # for the compiled passes
 
     def to_fit_exact(self, q: np.ndarray) -> np.ndarray:
         """(N, 2) raw pixels -> (N, 2) fit space, by mrcal.unproject."""
@@ -66,9 +73,10 @@ class FitSpace:
         p = np.asarray(p, float).reshape(-1, 2)
         if self.camera is None:
             return p.copy()
-        vr = np.c_[p / self.f, np.ones(len(p))]
-        return mrcal.project(np.ascontiguousarray(vr @ self.R), self.camera.lensmodel,
-                             self.camera.intrinsics)
+        vr = np.empty((len(p), 3))
+        vr[:, :2] = p / self.f
+        vr[:, 2] = 1.0
+        return mrcal.project(vr @ self.R, self.camera.lensmodel, self.camera.intrinsics)
 
 
 def _unproject_fit(camera, q):
