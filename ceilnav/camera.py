@@ -67,10 +67,9 @@ def rot_z(a: float) -> np.ndarray:
 
 
 def _rows_times(X: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """X @ M for rows X (..., 3) and M (3, m), as three scaled rows of M: no BLAS call, whose
-    threads cost more than the product for such skinny matrices (on a busy 2-core machine a
-    (420000, 3) @ (3, 3) product took 25 ms in OpenBLAS, this 7 ms)."""
-    return X[..., 0:1] * M[0] + X[..., 1:2] * M[1] + X[..., 2:3] * M[2]
+    """X @ M for rows X (..., 3) and M (3, m), as one 2-D product (numpy's stacked matmul of
+    (N, 2, 3) by (3, 3) loops over N tiny products: 7x slower at 420,000 rows)."""
+    return (X.reshape(-1, 3) @ M).reshape(X.shape[:-1] + (M.shape[1],))
 
 
 def symmetric_arm_angle(d1, d2):
