@@ -68,7 +68,7 @@ def rot_z(a: float) -> np.ndarray:
 
 def _rows_times(X: np.ndarray, M: np.ndarray) -> np.ndarray:
     """X @ M for rows X (..., 3) and M (3, m), as one 2-D product (numpy's stacked matmul of
-    (N, 2, 3) by (3, 3) loops over N tiny products: 7x slower at 420,000 rows)."""
+    (N, 2, 3) by (3, 3) loops over N tiny products: 12.7 ms against 3.8 ms at 420,000 rows)."""
     return (X.reshape(-1, 3) @ M).reshape(X.shape[:-1] + (M.shape[1],))
 
 
