@@ -21,9 +21,8 @@ kernel                    what
 ``pass_fit``              a pass's steps 1-2 in one call: edge_points, table, fit_bars, bar_centres
 ``pass_finish``           a pass's step 3 and checks in one call: angle, scales, tips, arm_lengths, checks
 ``duplicates``            estimates within half an arm width of a better one (refine.py, first pass)
-``outline_boxes``         bounding box, area + perimeter of each outline (cv2.boundingRect, contourArea,
-                          arcLength)
-``blob_measure``          one blob (flood fill from an outline pixel), its distances and estimate
+``mask_runs``             a mask's runs and their 8-connected components (union-find; word scan)
+``mask_blobs``            every blob of cross extent: box, area, pixels, distances and estimate
 ``component_estimates``   labelling (8-connected) and the estimate of each component of cross size
 ``chamfer_dt``            cv2.distanceTransform(DIST_L2, 5) of a zero-padded mask, bit for bit
 ``half_level_mask``       the mask's pixels above half its 90th-percentile top-hat value (split)
@@ -521,34 +520,6 @@ def chamfer_dt(m):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def outline_boxes(pts, ends):
-    """Per closed outline (points pts (P, 2) integer x, y, outline i ending at ends[i]): bounding
-    box x, y, w, h (``cv2.boundingRect``) and polygon area + perimeter (``cv2.contourArea`` +
-    ``cv2.arcLength(closed)``), (N, 5)."""
-    N = ends.shape[0]
-    out = np.empty((N, 5))
-    start = 0
-    for i in range(N):
-        end = ends[i]
-        x0 = x1 = pts[start, 0]
-        y0 = y1 = pts[start, 1]
-        a2 = 0.0
-        per = 0.0
-        for p in range(start, end):
-            q = p + 1 if p + 1 < end else start
-            xp, yp, xq, yq = float(pts[p, 0]), float(pts[p, 1]), float(pts[q, 0]), float(pts[q, 1])
-            x0, x1 = min(x0, pts[p, 0]), max(x1, pts[p, 0])
-            y0, y1 = min(y0, pts[p, 1]), max(y1, pts[p, 1])
-            a2 += xp * yq - xq * yp
-            per += math.sqrt((xq - xp) ** 2 + (yq - yp) ** 2)
-        out[i, 0], out[i, 1] = x0, y0
-        out[i, 2], out[i, 3] = x1 - x0 + 1, y1 - y0 + 1
-        out[i, 4] = 0.5 * abs(a2) + per
-        start = end
-    return out
-
-
-@numba.njit(cache=True, error_model="numpy")
 def half_level_mask(top, m):
     """(h, w) 0/1 uint8: the pixels of a 0/1 mask m whose uint8 top (h, w) is above half the
     value at rank ``int(0.9 (n - 1))`` (ascending) of top over the n pixels of the mask
@@ -631,22 +602,166 @@ def _roi_of(buf, Wp, val, i0, j0, h, w):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def blob_measure(mask, x, y, bw, bh, sx, sy, max_area, max_side):
-    """The 8-connected blob of a 0/1 uint8 mask through pixel (sx, sy), inside its bounding box
-    (x, y, bw, bh): roi (bh, bw) 0/1 uint8, its distances ``chamfer_dt(roi)`` (float32), its
-    pixel count, and its ``blob_estimate`` (cx, cy, phi, W, L) in ROI coordinates when its count
-    is <= max_area and its bounding box within max_side and square to a factor 1.67 (the blobs
-    candidates.py takes for a lone cross), else NaN."""
-    Wp = bw + 2
-    buf, nm = _padded_labels(mask, x, y, bh, bw)
-    stack = np.empty(nm + 1, np.int64)
-    n, _, _, _, _ = _flood(buf, Wp, (sy - y + 1) * Wp + sx - x + 1, 2, stack)
-    roi = _roi_of(buf, Wp, 2, 0, 0, bh, bw)
-    dt = chamfer_dt(roi)
-    est = (np.nan, np.nan, np.nan, np.nan, np.nan)
-    if n <= max_area and max(bw, bh) <= max_side and 0.6 * bh <= bw <= 1.67 * bh:
-        est = blob_estimate(roi, dt)
-    return roi, dt, n, est
+def _find(parent, a):
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]  # path halving
+        a = parent[a]
+    return a
+
+
+@numba.njit(cache=True, error_model="numpy")
+def mask_runs(mask):
+    """Runs of nonzero pixels of a C-contiguous 0/1 uint8 mask (h, w), raster order: row, start,
+    end (exclusive) (R,) int32 each, and each run's 8-connected component (R,) int64, components
+    numbered in raster order of their first pixel.
+
+    The scan skips 8 zero bytes at a time (a candidate mask is mostly 0); a run joins the runs of
+    the row above with ``start' <= end and end' >= start`` (8-connectivity) by union-find, the
+    root of a component being its first run.
+    """
+    h, w = mask.shape
+    N = h * w
+    flat = mask.reshape(-1)
+    N8 = N // 8 * 8
+    words = flat[:N8].view(np.uint64)
+    cap = h * ((w + 1) // 2) + 1
+    rr = np.empty(cap, np.int32)
+    r0 = np.empty(cap, np.int32)
+    r1 = np.empty(cap, np.int32)
+    n = 0
+    start = -1
+    row = 0
+    nw = N8 // 8
+    wi = 0
+    while wi <= nw:
+        if wi < nw:
+            if start < 0:  # outside a run: skip zero words in a tight loop
+                while wi + 8 <= nw and (words[wi] | words[wi + 1] | words[wi + 2] | words[wi + 3]
+                                        | words[wi + 4] | words[wi + 5] | words[wi + 6]
+                                        | words[wi + 7]) == 0:
+                    wi += 8
+                while wi < nw and words[wi] == 0:
+                    wi += 1
+                if wi == nw:
+                    continue
+            p0, p1 = 8 * wi, 8 * wi + 8
+        else:
+            p0, p1 = N8, N  # the tail bytes
+        wi += 1
+        i = p0 // w
+        j = p0 - i * w
+        for p in range(p0, p1):
+            if j == w:
+                i += 1
+                j = 0
+            if flat[p] != 0:
+                if start < 0:
+                    start, row = j, i
+                if j == w - 1:
+                    rr[n], r0[n], r1[n] = row, start, w
+                    n += 1
+                    start = -1
+            elif start >= 0:
+                rr[n], r0[n], r1[n] = row, start, j
+                n += 1
+                start = -1
+            j += 1
+    parent = np.arange(n)
+    plo = phi = 0  # the runs of the previous row: [plo, phi)
+    k = 0
+    while k < n:
+        i = rr[k]
+        hi = k
+        while hi < n and rr[hi] == i:
+            hi += 1
+        if not (phi > plo and rr[plo] == i - 1):
+            plo = phi = 0
+        q = plo
+        for a in range(k, hi):
+            while q < phi and r1[q] < r0[a]:  # ends before this run's left neighbour
+                q += 1
+            b = q
+            while b < phi and r0[b] <= r1[a]:
+                ra, rb = _find(parent, a), _find(parent, b)
+                if ra < rb:
+                    parent[rb] = ra
+                elif rb < ra:
+                    parent[ra] = rb
+                b += 1
+        plo, phi = k, hi
+        k = hi
+    lab = np.empty(n, np.int64)
+    nc = 0
+    for a in range(n):
+        r = _find(parent, a)
+        if r == a:
+            lab[a] = nc
+            nc += 1
+        else:
+            lab[a] = lab[r]
+    return rr[:n], r0[:n], r1[:n], lab, nc
+
+
+@numba.njit(cache=True, error_model="numpy")
+def mask_blobs(mask, min_area, min_side, max_area, max_side):
+    """The 8-connected blobs of a C-contiguous 0/1 uint8 mask (h, w) with at least min_area
+    pixels and a bounding box side of at least min_side, in raster order of their first pixel
+    (``mask_runs``): box (N, 5) int64 x, y, w, h, pixel count; est (N, 5), the ``blob_estimate``
+    (cx, cy, phi, W, L, ROI coordinates) of a blob with at most max_area pixels and a bounding box
+    within max_side and square to a factor 1.67, else NaN; dmax (N,) its deepest distance; each
+    blob's ROI (0/1 uint8) and its
+    ``chamfer_dt`` (float32), (h_i, w_i) each, flattened one after the other from off[i] (N + 1,).
+    One call for all the blobs of the candidate search's mask."""
+    rr, r0, r1, lab, nc = mask_runs(mask)
+    x0 = np.full(nc, 1 << 30, np.int64)
+    y0 = np.full(nc, 1 << 30, np.int64)
+    x1 = np.full(nc, -1, np.int64)
+    y1 = np.full(nc, -1, np.int64)
+    cnt = np.zeros(nc, np.int64)
+    for a in range(rr.shape[0]):
+        c = lab[a]
+        x0[c] = min(x0[c], r0[a])
+        x1[c] = max(x1[c], r1[a] - 1)
+        y0[c] = min(y0[c], rr[a])
+        y1[c] = max(y1[c], rr[a])
+        cnt[c] += r1[a] - r0[a]
+    slot = np.full(nc, -1, np.int64)
+    nk = 0
+    for c in range(nc):
+        if cnt[c] >= min_area and max(x1[c] - x0[c] + 1, y1[c] - y0[c] + 1) >= min_side:
+            slot[c] = nk
+            nk += 1
+    box = np.empty((nk, 5), np.int64)
+    off = np.zeros(nk + 1, np.int64)
+    for c in range(nc):
+        s = slot[c]
+        if s >= 0:
+            box[s, 0], box[s, 1] = x0[c], y0[c]
+            box[s, 2], box[s, 3] = x1[c] - x0[c] + 1, y1[c] - y0[c] + 1
+            box[s, 4] = cnt[c]
+            off[s + 1] = box[s, 2] * box[s, 3]
+    for s in range(nk):
+        off[s + 1] += off[s]
+    roi_flat = np.zeros(off[nk], np.uint8)
+    for a in range(rr.shape[0]):
+        s = slot[lab[a]]
+        if s >= 0:
+            base = off[s] + (rr[a] - box[s, 1]) * box[s, 2] - box[s, 0]
+            for j in range(r0[a], r1[a]):
+                roi_flat[base + j] = 1
+    dt_flat = np.empty(off[nk], np.float32)
+    est = np.full((nk, 5), np.nan)
+    dmax = np.empty(nk)
+    for s in range(nk):
+        bw, bh = box[s, 2], box[s, 3]
+        roi = roi_flat[off[s]:off[s + 1]].reshape(bh, bw)
+        dt = chamfer_dt(roi)
+        dt_flat[off[s]:off[s + 1]] = dt.reshape(-1)
+        dmax[s] = dt.max()
+        if box[s, 4] <= max_area and max(bw, bh) <= max_side and 0.6 * bh <= bw <= 1.67 * bh:
+            cx, cy, phi, W, L = blob_estimate(roi, dt)
+            est[s, 0], est[s, 1], est[s, 2], est[s, 3], est[s, 4] = cx, cy, phi, W, L
+    return box, est, dmax, roi_flat, dt_flat, off
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -976,7 +1091,6 @@ def warm_up():
     pass_finish(img, 1.0, P, xc, perp, det, off, cnt, ssr, lin, lout, lut, 4.0, 0.5, 4, 2.5,
                 10.0, 0.1, 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
     duplicates(c, one, one, np.ones(1, np.bool_))
-    blob_measure(img, 0, 0, 3, 3, 0, 0, 10.0, 10.0)
+    mask_blobs(img, 1.0, 1.0, 10.0, 10.0)
     component_estimates(img, 1.0, 10.0, 1.0, 10.0)
     half_level_mask(img, img)
-    outline_boxes(np.zeros((4, 2), np.int32), np.array([4]))

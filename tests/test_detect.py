@@ -593,15 +593,40 @@ def test_kernel_angle_and_duplicates_match_numpy():
                               _reference_duplicates(uv, score, width, live))
 
 
-def test_kernel_outlines_and_medians_match_opencv_and_numpy():
+def test_kernel_blobs_and_medians_match_opencv_and_numpy():
+    """mask_blobs: the 8-connected components of connectedComponentsWithStats (boxes, areas,
+    pixels), their distances, in raster order of their first pixel, which reversed is the order of
+    findContours' outer outlines (the candidate search's order before); odd widths, runs at the
+    row ends and the tail bytes of the word scan included."""
     img = _kernel_case(41)[0]
-    mask = (255 - img > 120).astype(np.uint8)
-    cs, _ = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    got = _dk.outline_boxes(np.concatenate(cs).reshape(-1, 2), np.cumsum([len(c) for c in cs]))
-    ref = np.array([list(cv2.boundingRect(c)) + [cv2.contourArea(c) + cv2.arcLength(c, True)]
-                    for c in cs])
-    assert len(cs) >= 5 and np.array_equal(got[:, :4], ref[:, :4])
-    np.testing.assert_allclose(got[:, 4], ref[:, 4], rtol=1e-5)  # cv2 sums the perimeter in float32
+    rng = np.random.default_rng(2)
+    masks = [(255 - img > 120).astype(np.uint8), np.zeros((5, 13), np.uint8)]
+    for t in range(40):
+        h, w = rng.integers(1, 60, 2)
+        masks.append((rng.random((h, w)) < rng.uniform(0.02, 0.9)).astype(np.uint8))
+    n_blobs = 0
+    for m in masks:
+        box, est, dmax, roi_flat, dt_flat, off = _dk.mask_blobs(m, 1.0, 1.0, np.inf, np.inf)
+        n, lab, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        order = np.lexsort(st[1:, :5].T[::-1])
+        assert np.array_equal(box[np.lexsort(box.T[::-1])], st[1:][order])
+        for i, (x, y, bw, bh, area) in enumerate(box.tolist()):
+            roi = roi_flat[off[i]:off[i + 1]].reshape(bh, bw)
+            dt = dt_flat[off[i]:off[i + 1]].reshape(bh, bw)
+            assert int(roi.sum()) == area and np.array_equal(dt, _cand._dist(roi))
+            assert dmax[i] == dt.max()
+            ref = [j for j in range(1, n) if tuple(st[j]) == (x, y, bw, bh, area)
+                   and np.array_equal(lab[y:y + bh, x:x + bw] == j, roi.astype(bool))]
+            assert len(ref) == 1
+        first = [np.flatnonzero(roi_flat[off[i]:off[i + 1]])[0] // b[2] * 10000 + b[0]
+                 + np.flatnonzero(roi_flat[off[i]:off[i + 1]])[0] % b[2] + b[1] * 10000
+                 for i, b in enumerate(box)]
+        assert first == sorted(first)  # raster order of the first pixel
+        cs, hier = cv2.findContours(m, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        outer = [cv2.boundingRect(cs[i]) for i in np.flatnonzero(hier[0, :, 3] < 0)] if cs else []
+        assert outer == [tuple(b[:4]) for b in box[::-1].tolist()]
+        n_blobs += len(box)
+    assert n_blobs > 200
     rng = np.random.default_rng(2)
     for t in range(300):  # quickselect: np.sort's lower median, NaN last, ties
         n = int(rng.integers(0, 90))
@@ -678,10 +703,10 @@ def test_kernels_tips_blobs_and_table_match_numpy():
     mask = (255 - img > 120).astype(np.uint8)
     n_blobs = 0
     n_est = 0
-    for roi, dt, area, est, x, y in _cand._blobs(mask, 30.0, 5.0):
+    for roi, dt, dmax, area, est, x, y in _cand._blobs(mask, 30.0, 5.0):
         ref_roi = _reference_blob(mask, x, y, roi.shape[1], roi.shape[0])
         assert np.array_equal(roi, ref_roi) and area == int(ref_roi.sum())
-        assert np.array_equal(dt, _cand._dist(roi))
+        assert np.array_equal(dt, _cand._dist(roi)) and dmax == dt.max()
         ref = _reference_blob_estimate(roi, dt)
         np.testing.assert_allclose(_dk.blob_estimate(roi, dt), ref, atol=1e-9)
         bh, bw = roi.shape

@@ -10,25 +10,28 @@ On an image where the markers are bright (a dark-polarity image is inverted firs
    of it (a bright cross on a brighter panel loses the part on the panel);
 2. threshold ``top-hat > threshold_offset``, opening with a square of 0.6 x the smallest arm
    width: tile-grid lines and cables thinner than that vanish;
-3. blobs (outer outlines, findContours; their boxes and sizes in one compiled call): one of
-   cross size, square bounding box (a cross is symmetric under a quarter turn) and cross shape is
-   a candidate. Any other one with something as thick as a cross centre in it (a cross crossed by
-   a cable or tile lines wider than the opening, or joined to a fixture) is split at full
-   resolution: openings with 0.6 x its own widest width and with 0.85 x the smallest arm width,
-   and the blob at half its top-hat contrast (the blurred bridge to a dimmer fixture breaks); the
-   parts of cross shape are candidates (duplicates are suppressed after refinement).
+3. blobs (8-connected, from the mask's runs in one compiled call): one of cross size, square
+   bounding box (a cross is symmetric under a quarter turn) and cross shape is a candidate. Any
+   other one with something as thick as a cross centre in it (a cross crossed by a cable or tile
+   lines wider than the opening, or joined to a fixture) is split at full resolution: openings
+   with 0.6 x its own widest width and with 0.85 x the smallest arm width, and the blob at half
+   its top-hat contrast (the blurred bridge to a dimmer fixture breaks); the parts of cross shape
+   are candidates (duplicates are suppressed after refinement).
 
 For each candidate: the deepest point of the blob (distance transform), and the arm angle as a
 circular mean of 4 phi over its pixels
 (weights r^2; a cross's second moments are isotropic and tell nothing). The width and length come
 from the area ``A = 2 L W - W^2`` and the extent along the arms. Refinement (refine.py) does the rest.
 
-The per-blob work is compiled (``ceilnav._detect_kernels``): ``blob_measure`` fills a blob from
-an outline pixel inside its box (8-connected), computes its distances (the exact values of
-``cv2.distanceTransform(DIST_L2, 5)``) and, for a lone-cross-shaped blob only, its estimate;
-``component_estimates`` labels a split's opened mask and estimates its parts of cross size;
-``half_level_mask`` gives the split's half-contrast mask. The image-wide top-hat, threshold,
-opening and outlines, and the openings of a split, stay OpenCV's (vectorised).
+The blob work is compiled (``ceilnav._detect_kernels``): ``mask_blobs`` scans the mask for runs
+(8 zero bytes at a time), labels them by union-find (8-connected) and gives every blob of cross
+extent its box, pixel count, pixels, distances (the exact values of
+``cv2.distanceTransform(DIST_L2, 5)``) and, for a lone-cross-shaped blob only, its estimate, in
+one call (the same blobs, in the same order, as the outer outlines of ``cv2.findContours`` and a
+flood fill per blob used before, about 0.35 ms less per 640x480 frame); ``component_estimates``
+labels a split's opened mask and estimates its parts of cross size; ``half_level_mask`` gives the
+split's half-contrast mask. The image-wide top-hat, threshold and opening, and the openings of a
+split, stay OpenCV's (vectorised).
 
 Example:
     >>> import numpy as np, cv2
@@ -99,9 +102,9 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
                 and 0.6 * rlo <= W / L <= 1.5 * rhi)
 
     out = []
-    for roi, dt, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
+    for roi, dt, dmax, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
         bh, bw = roi.shape
-        if dt.max() < 0.5 * Wmin:  # nothing in it is as thick as a cross's centre (0.71 W)
+        if dmax < 0.5 * Wmin:  # nothing in it is as thick as a cross's centre (0.71 W)
             continue
         # a lone cross has a square bounding box (it is symmetric under a quarter turn): the
         # blobs that _blobs estimated
@@ -172,32 +175,25 @@ def _components(m, x0, y0, a_lo, a_hi, side_lo, side_hi):
 
 def _blobs(mask: np.ndarray, a_lo: float, side_lo: float, a_hi: float = np.inf,
            side_hi: float = np.inf):
-    """(roi 0/1, dt, area, estimate, x, y) of each 8-connected blob of a 0/1 mask with at least
-    this area (pixels) and extent; the estimate (NaN otherwise) of those with at most a_hi pixels,
-    a bounding box within side_hi and square to a factor 1.67 (what a lone cross looks like).
+    """(roi 0/1, dt, deepest dt, area, estimate, x, y) of each 8-connected blob of a 0/1 mask with
+    at least this area (pixels) and extent; the estimate (NaN otherwise) of those with at most
+    a_hi pixels, a bounding box within side_hi and square to a factor 1.67 (what a lone cross
+    looks like).
 
-    Found by their outer outlines (findContours, two-level hierarchy: a blob inside another's
-    hole is still top level), much faster than labelling the whole image; then one compiled call
-    per blob (``_detect_kernels.blob_measure``) fills it from an outline pixel inside its bounding
-    box and returns its distances (``_dist``) and ``blob_estimate`` (ROI coordinates).
+    One compiled call (``_detect_kernels.mask_blobs``): the mask's runs, labelled by union-find
+    (8-connected), give each blob's box and pixels; then its distances (``_dist``) and
+    ``blob_estimate`` (ROI coordinates). Blobs in reverse raster order of their first pixel (the
+    order of the outer outlines of ``cv2.findContours``, used before: the same candidates in the
+    same order).
     """
-    cs, hier = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
-    if not cs:
-        return
-    outer = [cs[i] for i in np.flatnonzero(hier[0, :, 3] < 0).tolist()]  # outer outlines
-    pts = np.concatenate(outer).reshape(-1, 2)  # (P, 2) int32 x, y
-    ends = np.cumsum([len(c) for c in outer])
-    # bounding boxes (x, y, w, h), area + perimeter of each outline's polygon: (N, 5); the
-    # polygon through the outline's pixel centres is about half a perimeter smaller than the blob
-    box = _k.outline_boxes(pts, ends)
-    keep = (np.maximum(box[:, 2], box[:, 3]) >= side_lo) & (box[:, 4] >= a_lo)
-    for i in np.flatnonzero(keep).tolist():
-        x, y, bw, bh = (int(v) for v in box[i, :4])
-        sx, sy = outer[i][0, 0]
-        roi, dt, area, est = _k.blob_measure(mask, x, y, bw, bh, int(sx), int(sy), float(a_hi),
-                                             float(side_hi))
-        if area >= a_lo:
-            yield roi, dt, area, est, x, y
+    mask = np.ascontiguousarray(mask, np.uint8)
+    box, est, dmax, roi_flat, dt_flat, off = _k.mask_blobs(mask, float(a_lo), float(side_lo),
+                                                           float(a_hi), float(side_hi))
+    off, est, dmax = off.tolist(), est.tolist(), dmax.tolist()
+    for i, (x, y, bw, bh, area) in reversed(list(enumerate(box.tolist()))):
+        roi = roi_flat[off[i]:off[i + 1]].reshape(bh, bw)  # (bh, bw)
+        dt = dt_flat[off[i]:off[i + 1]].reshape(bh, bw)  # (bh, bw)
+        yield roi, dt, dmax[i], area, tuple(est[i]), x, y
 
 
 def _reduce(img: np.ndarray, s: int) -> np.ndarray:
