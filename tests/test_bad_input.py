@@ -2,8 +2,9 @@
 a non-zero exit, and no damaged or partial output (issue #6, section 3).
 
 Every case of ``CASES`` sets up a small simulated drive with one thing wrong, runs the command
-with click's CliRunner and checks the message; the signal tests run the commands in a
-subprocess and interrupt them. The runtime localizer's own bad-input behaviour is at the end.
+with click's CliRunner and checks the message; the signal tests interrupt the commands
+(detect and simulate in a subprocess, once they have written a first file; solve in this process,
+signalled from inside its bundle adjustment). The runtime localizer's own bad-input behaviour is at the end.
 
 ``uv run python tests/test_bad_input.py`` runs the cases and prints the table of
 docs/bad-input.md (what was tried and exactly what the user sees).
@@ -622,13 +623,30 @@ def test_sigterm_to_survey_simulate(tmp_path):
 
 
 def test_sigterm_to_survey_solve(data, tmp_path):
+    """SIGTERM while the bundle adjustment runs. Deterministic: the first build of the normal
+    equations sends the signal to this process (the solve of this small drive takes a fraction
+    of a second, so a signal from outside on a timer can arrive after it has finished)."""
+    from unittest import mock
+
+    from survey.solve.ba import _Linearizer
+
     src, _ = data["survey"]
     d = tmp_path / "s"
     shutil.copytree(src, d)
-    code, err = _interrupt(["cli.survey_cmd", *[str(a) for a in solve_args(
-        d, extra=["--poses", d / "poses.csv", "--pose-covariances"])[1:]]], signal.SIGTERM)
+    build, sent = _Linearizer.normal, []
+
+    def normal_then_sigterm(self, *args, **kwargs):
+        if not sent:
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)  # handled at the next bytecode: mid-solve
+        return build(self, *args, **kwargs)
+
+    with mock.patch.object(_Linearizer, "normal", normal_then_sigterm):
+        r = CliRunner().invoke(survey_main, [str(a) for a in solve_args(
+            d, extra=["--poses", d / "poses.csv", "--pose-covariances"])[1:]])
+    assert sent, "the bundle adjustment never built its normal equations"
     INTERRUPTS.append(("`survey solve ...`, SIGTERM while solving",
-                       _check_interrupted(code, err, d, ["out", "poses.csv"])))
+                       _check_interrupted(r.exit_code, r.stderr, d, ["out", "poses.csv"])))
 
 
 # =========================================================================== the localizer
