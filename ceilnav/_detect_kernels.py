@@ -2,8 +2,9 @@
 
 A frame has a handful of candidates; written as numpy calls on small arrays, a refinement pass cost
 about 150 calls (~1.7 ms) whatever their number. These kernels are the same formulas as loops,
-compiled. Their specifications are the ``_reference_*`` functions in tests/test_detect.py (numpy,
-or OpenCV for the blob labelling and distances), which checks that they agree to 1e-9 px:
+compiled. Their specifications are the ``_reference_*`` functions in tests/test_detect.py and
+tests/test_detect_search.py (numpy, or OpenCV for the blob labelling, distances and openings),
+which check that they agree to 1e-9 px:
 
 =======================  ============================================================================
 kernel                    what
@@ -21,11 +22,16 @@ kernel                    what
 ``pass_fit``              a pass's steps 1-2 in one call: edge_points, table, fit_bars, bar_centres
 ``pass_finish``           a pass's step 3 and checks in one call: angle, scales, tips, arm_lengths, checks
 ``duplicates``            estimates within half an arm width of a better one (refine.py, first pass)
+``pass_update``           between passes: which candidates are final, what the others start from
+``suppress``              the detections kept by duplicate suppression (detector.py)
 ``mask_runs``             a mask's runs and their 8-connected components (union-find; word scan)
 ``mask_blobs``            every blob of cross extent: box, area, pixels, distances and estimate
 ``component_estimates``   labelling (8-connected) and the estimate of each component of cross size
 ``chamfer_dt``            cv2.distanceTransform(DIST_L2, 5) of a zero-padded mask, bit for bit
 ``half_level_mask``       the mask's pixels above half its 90th-percentile top-hat value (split)
+``binary_open``           cv2.morphologyEx(MORPH_OPEN) of a 0/1 mask with a square, bit for bit
+``split_estimates``       the estimates of the cross-like parts of a blob that is not one cross
+``candidate_search``      the candidate search after the mask: blobs, lone crosses, splits
 ``blob_estimate``         a candidate blob's centre, arm angle, width and length (candidates.py)
 =======================  ============================================================================
 
@@ -796,6 +802,149 @@ def component_estimates(m, min_area, max_area, min_side, max_side):
 
 
 @numba.njit(cache=True, error_model="numpy")
+def _shift_and(out, m, n, dst, src):
+    """out[dst + t] &= m[src + t] for t < n (flat uint8 buffers; unsigned indices vectorise)."""
+    for t in range(n):
+        q = np.uintp(t)
+        out[dst + q] &= m[src + q]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _shift_or(out, m, n, dst, src):
+    """out[dst + t] |= m[src + t] for t < n."""
+    for t in range(n):
+        q = np.uintp(t)
+        out[dst + q] |= m[src + q]
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _shifted(buf, k, step, lo, hi, any_one):
+    """AND (OR, any_one) of a flat uint8 buffer with itself shifted by d * step for d in
+    -a .. k - 1 - a (a = k // 2), at the positions lo .. hi - 1 whose shifts stay in [lo', hi')
+    (rows outside the image do not count); returns the result."""
+    out = buf.copy()
+    a = k // 2
+    n = buf.shape[0]
+    for d in range(-a, k - a):
+        if d == 0:
+            continue
+        t0, t1 = max(lo, lo - d * step), min(hi, hi - d * step)
+        if t1 <= t0:
+            continue
+        dst, src = np.uintp(t0), np.uintp(t0 + d * step)
+        if any_one:
+            _shift_or(out, buf, t1 - t0, dst, src)
+        else:
+            _shift_and(out, buf, t1 - t0, dst, src)
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def binary_open(m, k):
+    """``cv2.morphologyEx(m, cv2.MORPH_OPEN, k x k rectangle)`` of a 0/1 uint8 mask (h, w), bit
+    for bit: erosion then dilation over the same window (offsets -a .. k - 1 - a, a = k // 2,
+    OpenCV's anchor), pixels outside the mask not counted (cv2's default border value).
+
+    The mask sits in a flat buffer with k pad columns either side: ones for the erosion, zeros
+    for the dilation, so that each pass along the rows is one AND (OR) of the whole buffer with
+    itself shifted (contiguous bytes, vectorised); the passes along the columns shift by whole
+    rows and skip the rows outside the mask.
+    """
+    h, w = m.shape
+    Wp = w + 2 * k
+    N = h * Wp
+    buf = np.ones(N, np.uint8)
+    for i in range(h):
+        buf[i * Wp + k:i * Wp + k + w] = m[i]
+    buf = _shifted(_shifted(buf, k, 1, 0, N, False), k, Wp, 0, N, False)  # erosion
+    for i in range(h):  # zeros beside the eroded mask for the dilation
+        buf[i * Wp:i * Wp + k] = 0
+        buf[i * Wp + k + w:(i + 1) * Wp] = 0
+    buf = _shifted(_shifted(buf, k, 1, 0, N, True), k, Wp, 0, N, True)  # dilation
+    out = np.empty((h, w), np.uint8)
+    for i in range(h):
+        out[i] = buf[i * Wp + k:i * Wp + k + w]
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def split_estimates(m0, dt, top, k_min, a_lo, a_hi, side_lo, side_hi):
+    """(N, 5) estimates (cx, cy, phi, W, L; mask coordinates) of the cross-like parts of a 0/1
+    uint8 mask m0 (h, w) that is not one lone cross (candidates.py): the ``component_estimates``
+    (area 0.6 a_lo .. a_hi, extent 0.7 side_lo .. side_hi) after ``binary_open`` with
+    ``round(0.6 max(dt) / 0.71)`` (half the width of the widest thing in the blob) and with k_min
+    (in increasing order, each size once, sizes below 2 skipped), then of ``half_level_mask``
+    (top (h, w) uint8, the top-hat over the mask) opened with max(2, k_min)."""
+    k1 = int(np.rint(0.6 * dt.max() / 0.71))
+    ks = (min(k1, k_min), max(k1, k_min))
+    parts = []
+    for t in range(2):
+        kc = ks[t]
+        if kc >= 2 and not (t == 1 and kc == ks[0]):
+            parts.append(component_estimates(binary_open(m0, kc), 0.6 * a_lo, a_hi,
+                                             0.7 * side_lo, side_hi))
+    hi = half_level_mask(top, m0)
+    parts.append(component_estimates(binary_open(hi, max(2, k_min)), 0.6 * a_lo, a_hi,
+                                     0.7 * side_lo, side_hi))
+    n = 0
+    for p in parts:
+        n += p.shape[0]
+    out = np.empty((n, 5))
+    n = 0
+    for p in parts:
+        out[n:n + p.shape[0]] = p
+        n += p.shape[0]
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _plausible(e, lim):
+    """A candidate estimate (cx, cy, phi, W, L) of plausible size: lim = (L_lo, L_hi, W_lo, W_hi,
+    ratio_lo, ratio_hi)."""
+    W, L = e[3], e[4]
+    return (lim[0] <= L <= lim[1] and lim[2] <= W <= lim[3]
+            and lim[4] <= W / L <= lim[5])
+
+
+@numba.njit(cache=True, error_model="numpy")
+def candidate_search(mask, top, min_area, min_side, max_area, max_side, min_depth, k_min, lim):
+    """(N, 5) candidate estimates (cx, cy, phi, W, L; image coordinates) from the candidate mask
+    (h, w) 0/1 uint8 and the top-hat image top (h, w) uint8, at full resolution (candidates.py,
+    step 3): the ``mask_blobs`` at least min_depth deep, last blob first; a blob that
+    ``mask_blobs`` estimated as a lone cross and that is of plausible size (``_plausible`` with
+    lim) is one candidate; any other one is split (``split_estimates`` with k_min, area and extent
+    limits) and its plausible parts are candidates."""
+    box, est, dmax, roi_flat, dt_flat, off = mask_blobs(mask, min_area, min_side, max_area,
+                                                        max_side)
+    res = []
+    for s in range(box.shape[0] - 1, -1, -1):
+        if dmax[s] < min_depth:  # nothing in it is as thick as a cross's centre
+            continue
+        x, y, bw, bh = box[s, 0], box[s, 1], box[s, 2], box[s, 3]
+        if est[s, 0] == est[s, 0]:
+            e = est[s].copy()
+            e[0] += x
+            e[1] += y
+            if _plausible(e, lim):
+                res.append(e)
+                continue
+        roi = roi_flat[off[s]:off[s + 1]].reshape(bh, bw)
+        dt = dt_flat[off[s]:off[s + 1]].reshape(bh, bw)
+        sub = np.ascontiguousarray(top[y:y + bh, x:x + bw])
+        parts = split_estimates(roi, dt, sub, k_min, min_area, max_area, min_side, max_side)
+        for r in range(parts.shape[0]):
+            e = parts[r].copy()
+            e[0] += x
+            e[1] += y
+            if _plausible(e, lim):
+                res.append(e)
+    out = np.empty((len(res), 5))
+    for r in range(len(res)):
+        out[r] = res[r]
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
 def table_bilinear(g, q, step):
     """(N, 2) bilinear interpolation of a table g (gh, gw, 2) sampled every ``step`` pixels, at
     raw pixels q (N, 2) = (x, y); a NaN coordinate counts as 0, beyond the table the last cell
@@ -1065,6 +1214,88 @@ def duplicates(uv, score, width, live):
     return out
 
 
+@numba.njit(cache=True, error_model="numpy")
+def pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, length, ok,
+                out, out_ok, out_pass, min_score, converged_px, more_below_px, w_lo, w_hi):
+    """After pass ``it`` of ``n_it`` (refine.py): which of the K live candidates (rows idx (K,)
+    of the output) are final and what the others start the next pass from.
+
+    c (K, 2), phi, W, L (K,): the pass's start; uv (K, 2), theta, sigma, score, width, length
+    (K,), ok (K,) bool: its result (``pass_finish``). A final candidate's result goes to its row
+    of out (K0, 7: u, v, theta, sigma, score, width, length) and out_ok (K0,), and out_pass (K0,)
+    gets ``it``. Final: every one after the last pass; otherwise, after a pass other than the
+    first, one that moved by less than converged_px, failed the checks or is at least
+    more_below_px long. Hopeless ones (score below min_score or no finite centre) are dropped; after
+    the first pass so are ``duplicates`` of a better live one. Returns the next pass's idx, c,
+    phi, W (the measured width where finite, else the start's, clipped to w_lo .. w_hi) and L (the
+    measured length where finite and positive, else the start's, at least 1.5 W)."""
+    K = c.shape[0]
+    go = np.zeros(K, np.bool_)
+    for k in range(K):
+        hopeless = score[k] < min_score or not (math.isfinite(uv[k, 0])
+                                                and math.isfinite(uv[k, 1]))
+        if it == n_it - 1:
+            done = True
+        elif it == 0:
+            done = False
+        else:
+            moved = math.hypot(uv[k, 0] - c[k, 0], uv[k, 1] - c[k, 1])
+            done = moved < converged_px or not ok[k] or length[k] >= more_below_px
+        if done and (it == n_it - 1 or not hopeless):
+            r = idx[k]
+            out[r, 0], out[r, 1], out[r, 2], out[r, 3] = uv[k, 0], uv[k, 1], theta[k], sigma[k]
+            out[r, 4], out[r, 5], out[r, 6] = score[k], width[k], length[k]
+            out_ok[r] = ok[k]
+            out_pass[r] = it
+        go[k] = not done and not hopeless
+    if it == 0:  # several candidates of one cross (a split blob) go on as one
+        dup = duplicates(uv, score, width, go)
+        for k in range(K):
+            go[k] = go[k] and not dup[k]
+    n = 0
+    for k in range(K):
+        n += go[k]
+    idx2, c2 = np.empty(n, np.int64), np.empty((n, 2))
+    phi2, W2, L2 = np.empty(n), np.empty(n), np.empty(n)
+    n = 0
+    for k in range(K):
+        if go[k]:
+            idx2[n] = idx[k]
+            c2[n, 0], c2[n, 1] = uv[k, 0], uv[k, 1]
+            phi2[n] = theta[k]
+            w = width[k] if math.isfinite(width[k]) else W[k]
+            w = min(max(w, w_lo), w_hi)
+            ln = length[k] if math.isfinite(length[k]) and length[k] > 0 else L[k]
+            W2[n], L2[n] = w, max(ln, 1.5 * w)
+            n += 1
+    return idx2, c2, phi2, W2, L2
+
+
+@numba.njit(cache=True, error_model="numpy")
+def suppress(uv, score, width):
+    """Indices (ascending) of the detections kept when each, best score first (ties by index),
+    is dropped within max(its width, the other's) of one already kept (detector.py)."""
+    K = uv.shape[0]
+    order = np.argsort(-score, kind="mergesort")
+    keep = np.zeros(K, np.bool_)
+    kept = np.empty(K, np.int64)
+    nk = 0
+    for t in range(K):
+        i = order[t]
+        near = False
+        for q in range(nk):
+            j = kept[q]
+            if not (math.hypot(uv[i, 0] - uv[j, 0], uv[i, 1] - uv[j, 1])
+                    > max(width[i], width[j])):
+                near = True
+                break
+        if not near:
+            kept[nk] = i
+            nk += 1
+            keep[i] = True
+    return np.flatnonzero(keep)
+
+
 def warm_up():
     """Compile (or load from the cache) every kernel with the argument types the detector uses."""
     img = np.zeros((8, 8), np.uint8)
@@ -1091,6 +1322,15 @@ def warm_up():
     pass_finish(img, 1.0, P, xc, perp, det, off, cnt, ssr, lin, lout, lut, 4.0, 0.5, 4, 2.5,
                 10.0, 0.1, 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
     duplicates(c, one, one, np.ones(1, np.bool_))
+    idx = np.zeros(1, np.int64)
+    pass_update(0, 2, c, one, one, one, idx, c, one, one, one, one, one, np.ones(1, np.bool_),
+                np.zeros((1, 7)), np.zeros(1, np.bool_), np.zeros(1, np.int64), 0.1, 0.05,
+                30.0, 1.0, 2.0)
+    suppress(c, one, one)
     mask_blobs(img, 1.0, 1.0, 10.0, 10.0)
     component_estimates(img, 1.0, 10.0, 1.0, 10.0)
     half_level_mask(img, img)
+    binary_open(img, 3)
+    lim = (1.0, 2.0, 1.0, 2.0, 0.1, 1.0)
+    split_estimates(img, np.ones((8, 8), np.float32), img, 3, 1.0, 10.0, 1.0, 10.0)
+    candidate_search(img, img, 1.0, 1.0, 10.0, 10.0, 0.5, 3, lim)

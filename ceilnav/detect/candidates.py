@@ -23,15 +23,18 @@ circular mean of 4 phi over its pixels
 (weights r^2; a cross's second moments are isotropic and tell nothing). The width and length come
 from the area ``A = 2 L W - W^2`` and the extent along the arms. Refinement (refine.py) does the rest.
 
-The blob work is compiled (``ceilnav._detect_kernels``): ``mask_blobs`` scans the mask for runs
-(8 zero bytes at a time), labels them by union-find (8-connected) and gives every blob of cross
-extent its box, pixel count, pixels, distances (the exact values of
-``cv2.distanceTransform(DIST_L2, 5)``) and, for a lone-cross-shaped blob only, its estimate, in
-one call (the same blobs, in the same order, as the outer outlines of ``cv2.findContours`` and a
-flood fill per blob used before, about 0.35 ms less per 640x480 frame); ``component_estimates``
-labels a split's opened mask and estimates its parts of cross size; ``half_level_mask`` gives the
-split's half-contrast mask. The image-wide top-hat, threshold and opening, and the openings of a
-split, stay OpenCV's (vectorised).
+The blob work is compiled (``ceilnav._detect_kernels``). At full resolution (scale 1) everything
+after the image-wide top-hat, threshold and opening (OpenCV's, vectorised) is one call,
+``candidate_search``: ``mask_blobs`` scans the mask for runs (8 zero bytes at a time), labels them
+by union-find (8-connected) and gives every blob of cross extent its box, pixel count, pixels,
+distances (the exact values of ``cv2.distanceTransform(DIST_L2, 5)``) and, for a
+lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others (``binary_open``,
+bit for bit ``cv2.morphologyEx(MORPH_OPEN)``; ``component_estimates`` labels the opened masks and
+estimates their parts of cross size; ``half_level_mask`` gives the half-contrast mask). The
+candidates are those of the Python loop with OpenCV openings it replaced, in the same order
+(tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
+top-hat of the inverted image, without inverting it. At scale > 1 the blob loop stays in Python
+(the split needs a full-resolution top-hat around the blob).
 
 Example:
     >>> import numpy as np, cv2
@@ -73,34 +76,33 @@ def _cross_area(L, r):
     return L * L * (2 * r - r * r)
 
 
-def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
-    """Candidates in a uint8 image where markers are brighter than the ceiling."""
+def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1) -> Candidates:
+    """Candidates in a uint8 image (h, w) whose markers are brighter (polarity +1) or darker (-1)
+    than the ceiling."""
     s = config.scale
-    img = bright
-    if s > 1:
-        img = _reduce(bright, s)
     Lmin, Lmax = config.arm_length_px[0] / s, config.arm_length_px[1] / s
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
     rlo, rhi = config.width_ratio
-    full_h, full_w = bright.shape
-    kt_f = int(np.ceil(1.5 * config.width_px[1] + 1)) | 1
     k2_f = max(3, int(round(0.85 * config.width_px[0])))
-    # white top-hat with a square no cross fits in (a 45-degree cross holds a sqrt(2) W square):
-    # crosses, lines and small blobs stay, panels and walls wider than it vanish
-    kt = int(np.ceil(1.5 * Wmax + 1)) | 1
-    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, _rect(kt))
-    _, mask = cv2.threshold(top, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
-    k = max(2, int(round(0.6 * Wmin)))
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _rect(k))
     a_lo = 0.5 * max(_cross_area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))
     a_hi = 1.6 * min(_cross_area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))
     side_lo, side_hi = 0.55 * Lmin, 1.5 * Lmax
-
-    def plausible(e):
-        W, L = e[3], e[4]
-        return (0.6 * Lmin <= L <= 1.4 * Lmax and 0.6 * Wmin <= W <= 1.5 * Wmax
-                and 0.6 * rlo <= W / L <= 1.5 * rhi)
-
+    lim = (0.6 * Lmin, 1.4 * Lmax, 0.6 * Wmin, 1.5 * Wmax, 0.6 * rlo, 1.5 * rhi)  # plausible size
+    if s == 1:
+        # the black-hat of a dark-marker image is the top-hat of its inverse, without inverting
+        top = cv2.morphologyEx(image, cv2.MORPH_TOPHAT if polarity > 0 else cv2.MORPH_BLACKHAT,
+                               _rect(int(np.ceil(1.5 * Wmax + 1)) | 1))
+        mask = _mask(top, config, Wmin)
+        arr = _k.candidate_search(mask, top, float(a_lo), float(side_lo), float(a_hi),
+                                  float(side_hi), 0.5 * Wmin, k2_f, lim)
+        return Candidates(arr[:, :2].copy(), arr[:, 2].copy(), arr[:, 3].copy(),
+                          arr[:, 4].copy())
+    bright = image if polarity > 0 else cv2.bitwise_not(image)
+    img = _reduce(bright, s)
+    full_h, full_w = bright.shape
+    kt_f = int(np.ceil(1.5 * config.width_px[1] + 1)) | 1
+    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, _rect(int(np.ceil(1.5 * Wmax + 1)) | 1))
+    mask = _mask(top, config, Wmin)
     out = []
     for roi, dt, dmax, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
         bh, bw = roi.shape
@@ -110,28 +112,24 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
         # blobs that _blobs estimated
         if est[0] == est[0]:
             e = (est[0] + x, est[1] + y, est[2], est[3], est[4])
-            if plausible(e):
+            if _plausible(e, lim):
                 out.append(e)
                 continue
-        # not a lone cross: a cross crossed by a cable or tile lines, several merged, or nothing.
-        # At full resolution, open with about half the width of the widest thing in it (a cross's
-        # centre is 0.71 W deep): the lines go, the crosses stay.
-        if s > 1:
-            X0, Y0 = max(0, x * s - kt_f), max(0, y * s - kt_f)
-            X1, Y1 = min(full_w, (x + bw) * s + kt_f), min(full_h, (y + bh) * s + kt_f)
-            sub = cv2.morphologyEx(bright[Y0:Y1, X0:X1], cv2.MORPH_TOPHAT, _rect(kt_f))
-            _, m = cv2.threshold(sub, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
-            near = np.zeros_like(m)
-            near[y * s - Y0:(y + bh) * s - Y0, x * s - X0:(x + bw) * s - X0] = cv2.resize(
-                roi, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
-            m &= cv2.dilate(near, _rect(2 * s + 1))
-            dm = _dist(m)
-        else:
-            X0, Y0, m, sub, dm = x, y, roi, top[y:y + bh, x:x + bw], dt
-        for e in _split(m, dm, sub, X0, Y0, k2_f, s * s * a_lo, s * s * a_hi, s * side_lo,
-                        s * side_hi):
-            e = ((e[0] + 0.5) / s - 0.5, (e[1] + 0.5) / s - 0.5, e[2], e[3] / s, e[4] / s)
-            if plausible(e):
+        # not a lone cross: a cross crossed by a cable or tile lines, several merged, or
+        # nothing. Split it at full resolution, around the blob.
+        X0, Y0 = max(0, x * s - kt_f), max(0, y * s - kt_f)
+        X1, Y1 = min(full_w, (x + bw) * s + kt_f), min(full_h, (y + bh) * s + kt_f)
+        sub = cv2.morphologyEx(bright[Y0:Y1, X0:X1], cv2.MORPH_TOPHAT, _rect(kt_f))
+        _, m = cv2.threshold(sub, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
+        near = np.zeros_like(m)
+        near[y * s - Y0:(y + bh) * s - Y0, x * s - X0:(x + bw) * s - X0] = cv2.resize(
+            roi, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
+        m &= cv2.dilate(near, _rect(2 * s + 1))
+        for e in _k.split_estimates(m, _dist(m), sub, k2_f, s * s * a_lo, s * s * a_hi,
+                                    s * side_lo, s * side_hi).tolist():
+            e = ((e[0] + X0 + 0.5) / s - 0.5, (e[1] + Y0 + 0.5) / s - 0.5, e[2], e[3] / s,
+                 e[4] / s)
+            if _plausible(e, lim):
                 out.append(e)
     if not out:
         z = np.zeros(0)
@@ -142,35 +140,17 @@ def find_candidates(bright: np.ndarray, config: DetectorConfig) -> Candidates:
     return Candidates(centre, arr[:, 2], arr[:, 3] * s, arr[:, 4] * s)
 
 
-def _split(m0: np.ndarray, dt: np.ndarray, top: np.ndarray, x0: int, y0: int, k_min: int, a_lo,
-           a_hi, side_lo, side_hi):
-    """Estimates of the cross-like parts of a 0/1 mask at offset (x0, y0), after openings.
-
-    dt: the mask's distances (``_dist``); top: the top-hat image over the mask. Three tries:
-    openings with 0.6 / 0.71 of the deepest distance (the width of the widest thing in the blob,
-    normally the cross: what is much thinner goes) and with k_min (from the smallest expected width, for a cross merged with something
-    wider); and the mask at half the blob's top contrast (a cross joined to a dimmer fixture or
-    panel corner by the blur between them comes apart), opened with k_min.
-    """
-    kcs = {int(round(0.6 * float(dt.max()) / 0.71)), int(k_min)}
-    out = []
-    for kc in sorted(kcs):
-        if kc >= 2:
-            out += _components(cv2.morphologyEx(m0, cv2.MORPH_OPEN, _rect(kc)), x0, y0, a_lo,
-                               a_hi, side_lo, side_hi)
-    hi = _k.half_level_mask(np.ascontiguousarray(top), m0)  # top > half its 90th percentile
-    out += _components(cv2.morphologyEx(hi, cv2.MORPH_OPEN, _rect(max(2, int(k_min)))), x0, y0,
-                       a_lo, a_hi, side_lo, side_hi)
-    return out
+def _mask(top: np.ndarray, config: DetectorConfig, Wmin: float) -> np.ndarray:
+    """Candidate mask (0/1 uint8): the top-hat above the threshold, opened with a square of 0.6 x
+    the smallest arm width (tile-grid lines and cables thinner than that vanish)."""
+    _, mask = cv2.threshold(top, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, _rect(max(2, int(round(0.6 * Wmin)))))
 
 
-def _components(m, x0, y0, a_lo, a_hi, side_lo, side_hi):
-    """Estimates (cx, cy, phi, W, L) of the 8-connected components of a 0/1 mask of cross area
-    and extent (one compiled call: labelling, distances and estimates)."""
-    est = _k.component_estimates(m, 0.6 * a_lo, a_hi, 0.7 * side_lo, side_hi)  # (N, 5)
-    est[:, 0] += x0
-    est[:, 1] += y0
-    return [tuple(e) for e in est]
+def _plausible(e, lim) -> bool:
+    """``_detect_kernels._plausible``: an estimate (cx, cy, phi, W, L) of plausible size."""
+    W, L = e[3], e[4]
+    return lim[0] <= L <= lim[1] and lim[2] <= W <= lim[3] and lim[4] <= W / L <= lim[5]
 
 
 def _blobs(mask: np.ndarray, a_lo: float, side_lo: float, a_hi: float = np.inf,

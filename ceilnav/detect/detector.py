@@ -19,12 +19,11 @@ Example:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
+from ceilnav import _detect_kernels as _k
 from ceilnav.detect.candidates import find_candidates
 from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.fitspace import FitSpace
@@ -74,30 +73,18 @@ def detect_crosses(image: np.ndarray, config: DetectorConfig = DetectorConfig(),
     if camera is not None and tuple(camera.image_size) != (img.shape[1], img.shape[0]):
         raise ValueError(f"image is {img.shape[1]}x{img.shape[0]} but the camera is "
                          f"{camera.image_size[0]}x{camera.image_size[1]}")
-    space = FitSpace(camera)
+    space = FitSpace.of(camera)
     signs = {"dark": [-1], "bright": [1], "auto": [-1, 1]}[config.polarity]
     parts = []
     for sg in signs:
-        work = img if sg > 0 else cv2.bitwise_not(img)  # 255 - img
-        cand = find_candidates(work, config)
-        r = refine(img, float(sg), cand, config, space)
+        r = refine(img, float(sg), find_candidates(img, config, sg), config, space)
         k = r.ok
         parts.append((r.uv[k], r.theta[k], r.sigma_px[k], r.score[k], r.width[k], r.length[k],
                       np.full(int(k.sum()), sg)))
-    cols = [np.concatenate([p[i] for p in parts]) for i in range(7)]
+    cols = parts[0] if len(parts) == 1 else [np.concatenate([p[i] for p in parts])
+                                             for i in range(7)]
     if len(cols[1]) == 0:
         return Detections.empty()
-    keep = _suppress(cols[0], cols[3], cols[4])
-    cols = [c[keep] for c in cols]
-    return Detections(*cols)
-
-
-def _suppress(uv, score, width) -> np.ndarray:
-    """Indices kept after dropping detections within one arm width of a better one."""
-    order = np.argsort(-score, kind="stable").tolist()
-    u, v, w = uv[:, 0].tolist(), uv[:, 1].tolist(), width.tolist()
-    kept: list[int] = []
-    for i in order:
-        if all(math.hypot(u[i] - u[j], v[i] - v[j]) > max(w[i], w[j]) for j in kept):
-            kept.append(i)
-    return np.array(sorted(kept), int)
+    # detections within one arm width of a better one (by score, ties by order) are dropped
+    keep = _k.suppress(cols[0], cols[3], cols[4])
+    return Detections(*(c[keep] for c in cols))

@@ -29,6 +29,7 @@ from ceilnav import _detect_kernels as _k
 
 
 _LUT_CACHE: dict = {}
+_LAST: dict = {}  # FitSpace.of's last FitSpace
 LUT_STEP = 4  # pixels between exact mrcal unprojections; bilinear in between (error < 1e-3 px)
 _IDENTITY = np.array([[[0.0, 0.0], [LUT_STEP, 0.0]], [[0.0, LUT_STEP], [LUT_STEP, LUT_STEP]]])
 
@@ -53,6 +54,15 @@ class FitSpace:
         else:  # identity: one cell, extrapolated linearly everywhere (bilinear is exact on it)
             self._lut = _IDENTITY
         self.table, self.table_step = self._lut, float(LUT_STEP)  # for the compiled passes
+
+    @classmethod
+    def of(cls, camera=None) -> "FitSpace":
+        """``FitSpace(camera)``, reusing the last one made for this same Camera object (the frames
+        of a drive share one; a Camera is frozen)."""
+        last = _LAST.get("space")
+        if last is None or last.camera is not camera:
+            last = _LAST["space"] = cls(camera)
+        return last
 
     def to_fit_exact(self, q: np.ndarray) -> np.ndarray:
         """(N, 2) raw pixels -> (N, 2) fit space, by mrcal.unproject."""

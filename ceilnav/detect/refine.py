@@ -30,11 +30,13 @@ Passes: the first from the rough candidate with half the profiles, then full pas
 latest estimate; a candidate is final once a pass moved it by less than CONVERGED_PX, failed the
 checks after the second pass, or is at least MORE_PASSES_BELOW_PX long after the second pass, or
 after ``config.iterations`` passes. After the first pass, estimates within half an arm width of a
-better-scored one (several candidates of one split blob) are dropped. A pass is two compiled
+better-scored one (several candidates of one split blob) are dropped. A pass is three compiled
 calls (``ceilnav._detect_kernels``, numba): ``pass_fit`` (profile sampling and edge search, the
 raw -> fit table, bar fits, centre) and ``pass_finish`` (angle, scales, tips, checks), around
 fitspace.py's exact fit -> raw mapping (mrcal.project) of the centre and of the points 0.5 fit
-units either side of it along each arm. A profile samples its first and last 3 points (the
+units either side of it along each arm, then ``pass_update`` (which candidates are final, and what
+the others start the next pass from). The result lists the candidates by the pass that finished
+them, then in candidate order. A profile samples its first and last 3 points (the
 levels), then only up to its first sample below the 50 % level (the rest would not be used).
 
 A candidate is a cross when: enough side profiles give inlier edges, the fit residual is small, the
@@ -49,6 +51,7 @@ a floor of 0.005 px.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -79,56 +82,39 @@ SIGMA_INFLATION = 2.5
 def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfig,
            space: FitSpace) -> Refined:
     """Refine and verify candidates on a uint8 image; sign +1 for bright markers, -1 for dark."""
-    if len(cand) == 0:
+    K0 = len(cand)
+    if K0 == 0:
         z = np.zeros(0)
         return Refined(np.zeros((0, 2)), z, z, z, z, z, np.zeros(0, bool))
     img = np.ascontiguousarray(img, np.uint8)  # one compiled signature for the kernels
-    c = cand.centre.astype(float).copy()
-    phi = cand.phi.astype(float).copy()
-    W = np.clip(cand.width.astype(float), *config.width_px)
+    w_lo, w_hi = config.width_px
+    c = np.ascontiguousarray(cand.centre, float)
+    phi = np.ascontiguousarray(cand.phi, float)
+    W = np.clip(cand.width.astype(float), w_lo, w_hi)
     L = np.clip(cand.length.astype(float), *config.arm_length_px)
     T = config.profiles_per_side
     n_it = max(1, config.iterations)
-    parts = []
-    np_err = np.seterr(all="ignore")  # NaN estimates of hopeless candidates compare False
-    try:
-        for it in range(n_it):
-            # the first pass from the rough candidate only has to get close: half the profiles
-            first = it == 0 < n_it - 1
-            res = _pass(img, sign, c, phi, W, L, max(4, T // 2) if first else T, config, space)
-            # a candidate is done after the last pass, or once a pass moved it by less than
-            # CONVERGED_PX (another pass would sample the same profiles); hopeless ones are dropped
-            hopeless = (res.score < 0.4 * config.min_edge_fraction) | ~np.isfinite(res.uv).all(1)
-            if it == n_it - 1:
-                parts.append(res)
-                break
-            if it == 0:
-                done = np.zeros(len(c), bool)
-            else:  # converged, large, or failing the checks after a second pass: final
-                done = ((np.hypot(*(res.uv - c).T) < CONVERGED_PX) | ~res.ok
-                        | (res.length >= MORE_PASSES_BELOW_PX))
-            go = ~done & ~hopeless
-            if done.any():
-                parts.append(_take(res, done & ~hopeless))
-            if it == 0:  # several candidates of one cross (a split blob) go on as one
-                go &= ~_k.duplicates(res.uv, res.score, res.width, go)
-            if not go.any():
-                break
-            c, phi = res.uv[go], res.theta[go]
-            W = np.where(np.isfinite(res.width[go]), res.width[go], W[go]).clip(*config.width_px)
-            L = np.where(np.isfinite(res.length[go]) & (res.length[go] > 0), res.length[go],
-                         L[go]).clip(W * 1.5, None)
-    finally:
-        np.seterr(**np_err)
-    if not parts:
-        z = np.zeros(0)
-        return Refined(np.zeros((0, 2)), z, z, z, z, z, np.zeros(0, bool))
-    if len(parts) == 1:
-        return parts[0]
-    return Refined(*(np.concatenate([getattr(p, f) for p in parts]) for f in _FIELDS))
+    checks = _checks(config, space)
+    out, out_ok = np.empty((K0, 7)), np.zeros(K0, bool)
+    out_pass = np.full(K0, -1, np.int64)  # the pass after which a candidate was final
+    idx = np.arange(K0)
+    for it in range(n_it):
+        # the first pass from the rough candidate only has to get close: half the profiles
+        T_it = max(4, T // 2) if it == 0 < n_it - 1 else T
+        res = _pass(img, sign, c, phi, W, L, T_it, config, space, checks)
+        # final after the last pass, or once a pass moved it by less than CONVERGED_PX (another
+        # pass would sample the same profiles); hopeless ones are dropped (pass_update)
+        idx, c, phi, W, L = _k.pass_update(
+            it, n_it, c, phi, W, L, idx, *res, out, out_ok, out_pass,
+            0.4 * config.min_edge_fraction, CONVERGED_PX, MORE_PASSES_BELOW_PX, w_lo, w_hi)
+        if len(idx) == 0:
+            break
+    final = np.flatnonzero(out_pass >= 0)
+    rows = final[np.argsort(out_pass[final], kind="stable")]  # by pass, then candidate order
+    o = out[rows]
+    return Refined(o[:, :2], o[:, 2], o[:, 3], o[:, 4], o[:, 5], o[:, 6], out_ok[rows])
 
 
-_FIELDS = ("uv", "theta", "sigma_px", "score", "width", "length", "ok")
 CONVERGED_PX = 0.05
 SAMPLE_STEP_PX = 0.4
 # after the second pass only crosses shorter than this go on (the profiles of a small cross are
@@ -137,20 +123,28 @@ SAMPLE_STEP_PX = 0.4
 MORE_PASSES_BELOW_PX = 30.0
 
 
-def _take(r: Refined, k: np.ndarray) -> Refined:
-    return Refined(*(getattr(r, f)[k] for f in _FIELDS))
+def _checks(config: DetectorConfig, space: FitSpace) -> tuple:
+    """``pass_finish``'s arguments after T: the sigma inflation, the tip profiles' reach and the
+    checks' limits (refine.py's docstring)."""
+    return (SIGMA_INFLATION, 0.6 * config.arm_length_px[1], float(config.width_ratio[0]),
+            float(config.max_residual_px),
+            float(np.deg2rad(4.0 if space.camera is not None else 8.0)),
+            float(config.min_edge_fraction), tuple(map(float, config.width_px)),
+            tuple(map(float, config.arm_length_px)), tuple(map(float, config.width_ratio)),
+            float(config.border_margin_px))
 
 
-def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -> Refined:
+def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace, checks):
     """One pass: edge profiles around the current estimate, line fits, tips and checks.
 
     Two compiled calls (``_detect_kernels.pass_fit``: profiles, raw -> fit table, bar fits,
     centre; ``pass_finish``: angle, scales, tips, checks) around the exact fit -> raw mapping of
     the centre and of two points either side of it along each arm (``FitSpace.to_raw``, mrcal).
+    Returns ``pass_finish``'s uv (K, 2), theta, sigma, score, width, length (K,), ok (K,).
     """
     # profiles from 0.5 px outside the midline to 0.4 W + 2 px outside the edge (0.9 W + 2.5),
     # samples every <= SAMPLE_STEP_PX, or 24 steps
-    S = min(int(np.ceil((0.9 * W.max() + 2.5) / SAMPLE_STEP_PX)) + 1, 25)
+    S = min(math.ceil((0.9 * float(W.max()) + 2.5) / SAMPLE_STEP_PX) + 1, 25)
     P, xc, perp, det, off, cnt, ssr, lin, lout = _k.pass_fit(
         img, float(sign), c, phi, W, L, int(T), int(S), float(config.min_contrast), space.table,
         space.table_step, EPS)
@@ -164,15 +158,8 @@ def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace) -
     # out to the end of its profile, inside the image, runs into something at least as bright as
     # the marker (a bright cross on a brighter light panel) and has no tip (an arm cut by the
     # border is not one).
-    out = _k.pass_finish(
-        img, float(sign), raw, xc, perp, det, off, cnt, ssr, lin, lout, space.table,
-        space.table_step, EPS, int(T), SIGMA_INFLATION, 0.6 * config.arm_length_px[1],
-        float(config.width_ratio[0]), float(config.max_residual_px),
-        float(np.deg2rad(4.0 if space.camera is not None else 8.0)),
-        float(config.min_edge_fraction), tuple(map(float, config.width_px)),
-        tuple(map(float, config.arm_length_px)), tuple(map(float, config.width_ratio)),
-        float(config.border_margin_px))
-    return Refined(*out)
+    return _k.pass_finish(img, float(sign), raw, xc, perp, det, off, cnt, ssr, lin, lout,
+                          space.table, space.table_step, EPS, int(T), *checks)
 
 
 EPS = 0.5  # fit-space step of the central differences giving the raw arm directions
