@@ -50,6 +50,7 @@ Example:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
@@ -76,33 +77,78 @@ def _cross_area(L, r):
     return L * L * (2 * r - r * r)
 
 
-def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1) -> Candidates:
-    """Candidates in a uint8 image (h, w) whose markers are brighter (polarity +1) or darker (-1)
-    than the ceiling."""
+@dataclass(frozen=True)
+class SearchParams:
+    """What the candidate search derives from a DetectorConfig (``search_params``), in the
+    reduced image's pixels: scale s; arm length and width ranges; the blob area and extent
+    limits; the plausible size limits (L, W and W / L ranges); the structuring elements of the
+    top-hat and the mask's opening; the full-resolution opening size of a split."""
+
+    s: int
+    Lmin: float
+    Lmax: float
+    Wmin: float
+    Wmax: float
+    a_lo: float
+    a_hi: float
+    side_lo: float
+    side_hi: float
+    lim: tuple
+    k_top: np.ndarray
+    k_open: np.ndarray
+    k2_f: int
+
+
+def search_params(config: DetectorConfig) -> SearchParams:
+    """The candidate search's parameters for a config (computed once per hashable config)."""
+    try:
+        return _cached_search_params(config)
+    except TypeError:  # a config holding lists (unhashable)
+        return _search_params(config)
+
+
+def _search_params(config: DetectorConfig) -> SearchParams:
     s = config.scale
     Lmin, Lmax = config.arm_length_px[0] / s, config.arm_length_px[1] / s
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
     rlo, rhi = config.width_ratio
-    k2_f = max(3, int(round(0.85 * config.width_px[0])))
-    a_lo = 0.5 * max(_cross_area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))
-    a_hi = 1.6 * min(_cross_area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))
-    side_lo, side_hi = 0.55 * Lmin, 1.5 * Lmax
-    lim = (0.6 * Lmin, 1.4 * Lmax, 0.6 * Wmin, 1.5 * Wmax, 0.6 * rlo, 1.5 * rhi)  # plausible size
+    return SearchParams(
+        s, Lmin, Lmax, Wmin, Wmax,
+        a_lo=float(0.5 * max(_cross_area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))),
+        a_hi=float(1.6 * min(_cross_area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))),
+        side_lo=float(0.55 * Lmin), side_hi=float(1.5 * Lmax),
+        lim=(0.6 * Lmin, 1.4 * Lmax, 0.6 * Wmin, 1.5 * Wmax, 0.6 * rlo, 1.5 * rhi),
+        # a square no cross fits in (a 45-degree cross holds a sqrt(2) W square)
+        k_top=_rect(int(np.ceil(1.5 * Wmax + 1)) | 1),
+        # 0.6 x the smallest arm width: tile-grid lines and cables thinner than that vanish
+        k_open=_rect(max(2, int(round(0.6 * Wmin)))),
+        k2_f=max(3, int(round(0.85 * config.width_px[0]))))
+
+
+_cached_search_params = functools.lru_cache(maxsize=64)(_search_params)
+
+
+def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1) -> Candidates:
+    """Candidates in a uint8 image (h, w) whose markers are brighter (polarity +1) or darker (-1)
+    than the ceiling."""
+    sp = search_params(config)
+    s, Wmin, lim, k2_f = sp.s, sp.Wmin, sp.lim, sp.k2_f
+    a_lo, a_hi, side_lo, side_hi = sp.a_lo, sp.a_hi, sp.side_lo, sp.side_hi
+    thr = float(config.threshold_offset)
     if s == 1:
         # the black-hat of a dark-marker image is the top-hat of its inverse, without inverting
         top = cv2.morphologyEx(image, cv2.MORPH_TOPHAT if polarity > 0 else cv2.MORPH_BLACKHAT,
-                               _rect(int(np.ceil(1.5 * Wmax + 1)) | 1))
-        mask = _mask(top, config, Wmin)
-        arr = _k.candidate_search(mask, top, float(a_lo), float(side_lo), float(a_hi),
-                                  float(side_hi), 0.5 * Wmin, k2_f, lim)
+                               sp.k_top)
+        mask = _mask(top, thr, sp.k_open)
+        arr = _k.candidate_search(mask, top, a_lo, side_lo, a_hi, side_hi, 0.5 * Wmin, k2_f, lim)
         return Candidates(arr[:, :2].copy(), arr[:, 2].copy(), arr[:, 3].copy(),
                           arr[:, 4].copy())
     bright = image if polarity > 0 else cv2.bitwise_not(image)
     img = _reduce(bright, s)
     full_h, full_w = bright.shape
     kt_f = int(np.ceil(1.5 * config.width_px[1] + 1)) | 1
-    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, _rect(int(np.ceil(1.5 * Wmax + 1)) | 1))
-    mask = _mask(top, config, Wmin)
+    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, sp.k_top)
+    mask = _mask(top, thr, sp.k_open)
     out = []
     for roi, dt, dmax, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
         bh, bw = roi.shape
@@ -120,7 +166,7 @@ def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1
         X0, Y0 = max(0, x * s - kt_f), max(0, y * s - kt_f)
         X1, Y1 = min(full_w, (x + bw) * s + kt_f), min(full_h, (y + bh) * s + kt_f)
         sub = cv2.morphologyEx(bright[Y0:Y1, X0:X1], cv2.MORPH_TOPHAT, _rect(kt_f))
-        _, m = cv2.threshold(sub, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
+        _, m = cv2.threshold(sub, thr, 1, cv2.THRESH_BINARY)
         near = np.zeros_like(m)
         near[y * s - Y0:(y + bh) * s - Y0, x * s - X0:(x + bw) * s - X0] = cv2.resize(
             roi, (bw * s, bh * s), interpolation=cv2.INTER_NEAREST)
@@ -140,11 +186,11 @@ def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1
     return Candidates(centre, arr[:, 2], arr[:, 3] * s, arr[:, 4] * s)
 
 
-def _mask(top: np.ndarray, config: DetectorConfig, Wmin: float) -> np.ndarray:
-    """Candidate mask (0/1 uint8): the top-hat above the threshold, opened with a square of 0.6 x
-    the smallest arm width (tile-grid lines and cables thinner than that vanish)."""
-    _, mask = cv2.threshold(top, float(config.threshold_offset), 1, cv2.THRESH_BINARY)
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, _rect(max(2, int(round(0.6 * Wmin)))))
+def _mask(top: np.ndarray, thr: float, k_open: np.ndarray) -> np.ndarray:
+    """Candidate mask (0/1 uint8): the top-hat above thr, opened with k_open (a square of 0.6 x
+    the smallest arm width: tile-grid lines and cables thinner than that vanish)."""
+    _, mask = cv2.threshold(top, thr, 1, cv2.THRESH_BINARY)
+    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k_open)
 
 
 def _plausible(e, lim) -> bool:

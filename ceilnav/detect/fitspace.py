@@ -50,6 +50,8 @@ class FitSpace:
         if camera is not None:
             self.f = camera.focal_px
             self.R = camera.R_robot_cam
+            # to_raw's ray (p / f, 1) R as one affine map: p A + b, A = R[:2] / f, b = R[2]
+            self._A, self._b = self.R[:2] / self.f, self.R[2].copy()  # (2, 3), (3,)
             self._lut = _lut(camera)
         else:  # identity: one cell, extrapolated linearly everywhere (bilinear is exact on it)
             self._lut = _IDENTITY
@@ -83,10 +85,8 @@ class FitSpace:
         p = np.asarray(p, float).reshape(-1, 2)
         if self.camera is None:
             return p.copy()
-        vr = np.empty((len(p), 3))
-        vr[:, :2] = p / self.f
-        vr[:, 2] = 1.0
-        return mrcal.project(vr @ self.R, self.camera.lensmodel, self.camera.intrinsics)
+        return mrcal.project(p @ self._A + self._b, self.camera.lensmodel,
+                             self.camera.intrinsics)
 
 
 def _unproject_fit(camera, q):

@@ -51,6 +51,7 @@ a floor of 0.005 px.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -88,13 +89,14 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
         return Refined(np.zeros((0, 2)), z, z, z, z, z, np.zeros(0, bool))
     img = np.ascontiguousarray(img, np.uint8)  # one compiled signature for the kernels
     w_lo, w_hi = config.width_px
+    l_lo, l_hi = config.arm_length_px
     c = np.ascontiguousarray(cand.centre, float)
     phi = np.ascontiguousarray(cand.phi, float)
-    W = np.clip(cand.width.astype(float), w_lo, w_hi)
-    L = np.clip(cand.length.astype(float), *config.arm_length_px)
+    W = np.minimum(np.maximum(cand.width.astype(float), w_lo), w_hi)  # np.clip, without its overhead
+    L = np.minimum(np.maximum(cand.length.astype(float), l_lo), l_hi)
     T = config.profiles_per_side
     n_it = max(1, config.iterations)
-    checks = _checks(config, space)
+    checks = _checks(config, space.camera is not None)
     out, out_ok = np.empty((K0, 7)), np.zeros(K0, bool)
     out_pass = np.full(K0, -1, np.int64)  # the pass after which a candidate was final
     idx = np.arange(K0)
@@ -123,15 +125,24 @@ SAMPLE_STEP_PX = 0.4
 MORE_PASSES_BELOW_PX = 30.0
 
 
-def _checks(config: DetectorConfig, space: FitSpace) -> tuple:
+def _checks(config: DetectorConfig, with_camera: bool) -> tuple:
     """``pass_finish``'s arguments after T: the sigma inflation, the tip profiles' reach and the
-    checks' limits (refine.py's docstring)."""
+    checks' limits (refine.py's docstring); computed once per hashable config."""
+    try:
+        return _cached_checks(config, with_camera)
+    except TypeError:  # a config holding lists (unhashable)
+        return _checks_of(config, with_camera)
+
+
+def _checks_of(config: DetectorConfig, with_camera: bool) -> tuple:
     return (SIGMA_INFLATION, 0.6 * config.arm_length_px[1], float(config.width_ratio[0]),
-            float(config.max_residual_px),
-            float(np.deg2rad(4.0 if space.camera is not None else 8.0)),
+            float(config.max_residual_px), float(np.deg2rad(4.0 if with_camera else 8.0)),
             float(config.min_edge_fraction), tuple(map(float, config.width_px)),
             tuple(map(float, config.arm_length_px)), tuple(map(float, config.width_ratio)),
             float(config.border_margin_px))
+
+
+_cached_checks = functools.lru_cache(maxsize=64)(_checks_of)
 
 
 def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace, checks):
