@@ -80,15 +80,12 @@ def _cross_area(L, r):
 @dataclass(frozen=True)
 class SearchParams:
     """What the candidate search derives from a DetectorConfig (``search_params``), in the
-    reduced image's pixels: scale s; arm length and width ranges; the blob area and extent
-    limits; the plausible size limits (L, W and W / L ranges); the structuring elements of the
-    top-hat and the mask's opening; the full-resolution opening size of a split."""
+    reduced image's pixels: scale s; the smallest arm width; the blob area and extent limits;
+    the plausible size limits (L, W and W / L ranges); the structuring elements of the top-hat
+    and the mask's opening; the full-resolution opening size of a split."""
 
     s: int
-    Lmin: float
-    Lmax: float
     Wmin: float
-    Wmax: float
     a_lo: float
     a_hi: float
     side_lo: float
@@ -113,7 +110,7 @@ def _search_params(config: DetectorConfig) -> SearchParams:
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
     rlo, rhi = config.width_ratio
     return SearchParams(
-        s, Lmin, Lmax, Wmin, Wmax,
+        s, Wmin,
         a_lo=float(0.5 * max(_cross_area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))),
         a_hi=float(1.6 * min(_cross_area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))),
         side_lo=float(0.55 * Lmin), side_hi=float(1.5 * Lmax),
