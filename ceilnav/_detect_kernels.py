@@ -440,6 +440,13 @@ def blob_estimate(roi, dt):
         for j in range(w):
             if dt[i, j] > dmax:
                 dmax = dt[i, j]
+    return _blob_estimate_deepest(roi, dt, dmax)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _blob_estimate_deepest(roi, dt, dmax):
+    """``blob_estimate`` given the deepest distance dmax = max(dt)."""
+    h, w = roi.shape
     lim = dmax - 0.5
     sx = sy = 0.0
     nt = 0
@@ -490,6 +497,14 @@ def chamfer_dt(m):
     zero ring would only ever offer a 2.1969 step where the ring offers 1 or 1.4, so zeros there
     change nothing); flat unsigned indices (no negative-index checks).
     """
+    out = np.empty(m.shape, np.float32)
+    _chamfer_into(m, out)
+    return out
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _chamfer_into(m, out):
+    """``chamfer_dt(m)`` written into out (h, w) float32; returns its maximum."""
     h, w = m.shape
     W6 = w + 6
     t = np.zeros((h + 6) * W6, np.float32)
@@ -509,7 +524,7 @@ def chamfer_dt(m):
             t0 = min(t0, min(t[p - o1 - u1], t[p - o1 + u1]) + _DT_DIAG)
             t0 = min(t0, min(t[p - o1], t[p - u1]) + _DT_HV)
             t[p] = t0
-    out = np.empty((h, w), np.float32)
+    dmax = np.float32(-np.inf)
     for i in range(h - 1, -1, -1):  # backward pass
         base = np.uintp((i + 3) * W6 + 3)
         for j in range(w - 1, -1, -1):
@@ -522,7 +537,8 @@ def chamfer_dt(m):
                 t0 = min(t0, min(t[p + o1], t[p + u1]) + _DT_HV)
                 t[p] = t0
             out[i, j] = t0
-    return out
+            dmax = max(dmax, t0)
+    return dmax
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -761,11 +777,10 @@ def mask_blobs(mask, min_area, min_side, max_area, max_side):
     for s in range(nk):
         bw, bh = box[s, 2], box[s, 3]
         roi = roi_flat[off[s]:off[s + 1]].reshape(bh, bw)
-        dt = chamfer_dt(roi)
-        dt_flat[off[s]:off[s + 1]] = dt.reshape(-1)
-        dmax[s] = dt.max()
+        dt = dt_flat[off[s]:off[s + 1]].reshape(bh, bw)
+        dmax[s] = _chamfer_into(roi, dt)
         if box[s, 4] <= max_area and max(bw, bh) <= max_side and 0.6 * bh <= bw <= 1.67 * bh:
-            cx, cy, phi, W, L = blob_estimate(roi, dt)
+            cx, cy, phi, W, L = _blob_estimate_deepest(roi, dt, dmax[s])
             est[s, 0], est[s, 1], est[s, 2], est[s, 3], est[s, 4] = cx, cy, phi, W, L
     return box, est, dmax, roi_flat, dt_flat, off
 
@@ -792,7 +807,8 @@ def component_estimates(m, min_area, max_area, min_side, max_side):
             if n < min_area or n > max_area or side < min_side or side > max_side:
                 continue
             roi = _roi_of(buf, Wp, val, i0, j0, i1 - i0 + 1, j1 - j0 + 1)
-            cx, cy, phi, W, L = blob_estimate(roi, chamfer_dt(roi))
+            dt = np.empty(roi.shape, np.float32)
+            cx, cy, phi, W, L = _blob_estimate_deepest(roi, dt, _chamfer_into(roi, dt))
             res.append((cx + j0, cy + i0, phi, W, L))
     out = np.empty((len(res), 5))
     for k in range(len(res)):
@@ -1215,20 +1231,20 @@ def duplicates(uv, score, width, live):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, length, ok,
-                out, out_ok, out_pass, min_score, converged_px, more_below_px, w_lo, w_hi):
-    """After pass ``it`` of ``n_it`` (refine.py): which of the K live candidates (rows idx (K,)
-    of the output) are final and what the others start the next pass from.
+def pass_update(it, n_it, c, phi, W, L, uv, theta, sigma, score, width, length, ok, out, out_ok,
+                n_out, min_score, converged_px, more_below_px, w_lo, w_hi):
+    """After pass ``it`` of ``n_it`` (refine.py): which of the K live candidates are final and
+    what the others start the next pass from.
 
     c (K, 2), phi, W, L (K,): the pass's start; uv (K, 2), theta, sigma, score, width, length
-    (K,), ok (K,) bool: its result (``pass_finish``). A final candidate's result goes to its row
-    of out (K0, 7: u, v, theta, sigma, score, width, length) and out_ok (K0,), and out_pass (K0,)
-    gets ``it``. Final: every one after the last pass; otherwise, after a pass other than the
-    first, one that moved by less than converged_px, failed the checks or is at least
-    more_below_px long. Hopeless ones (score below min_score or no finite centre) are dropped; after
-    the first pass so are ``duplicates`` of a better live one. Returns the next pass's idx, c,
-    phi, W (the measured width where finite, else the start's, clipped to w_lo .. w_hi) and L (the
-    measured length where finite and positive, else the start's, at least 1.5 W)."""
+    (K,), ok (K,) bool: its result (``pass_finish``). The final candidates' results are appended,
+    in candidate order, to out (K0, 7: u, v, theta, sigma, score, width, length) and out_ok (K0,)
+    from row n_out[0], which counts them. Final: every one after the last pass; otherwise, after a
+    pass other than the first, one that moved by less than converged_px, failed the checks or is
+    at least more_below_px long. Hopeless ones (score below min_score or no finite centre) are
+    dropped; after the first pass so are ``duplicates`` of a better live one. Returns the next
+    pass's c, phi, W (the measured width where finite, else the start's, clipped to w_lo .. w_hi)
+    and L (the measured length where finite and positive, else the start's, at least 1.5 W)."""
     K = c.shape[0]
     go = np.zeros(K, np.bool_)
     for k in range(K):
@@ -1242,11 +1258,11 @@ def pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, len
             moved = math.hypot(uv[k, 0] - c[k, 0], uv[k, 1] - c[k, 1])
             done = moved < converged_px or not ok[k] or length[k] >= more_below_px
         if done and (it == n_it - 1 or not hopeless):
-            r = idx[k]
+            r = n_out[0]
             out[r, 0], out[r, 1], out[r, 2], out[r, 3] = uv[k, 0], uv[k, 1], theta[k], sigma[k]
             out[r, 4], out[r, 5], out[r, 6] = score[k], width[k], length[k]
             out_ok[r] = ok[k]
-            out_pass[r] = it
+            n_out[0] = r + 1
         go[k] = not done and not hopeless
     if it == 0:  # several candidates of one cross (a split blob) go on as one
         dup = duplicates(uv, score, width, go)
@@ -1255,12 +1271,10 @@ def pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, len
     n = 0
     for k in range(K):
         n += go[k]
-    idx2, c2 = np.empty(n, np.int64), np.empty((n, 2))
-    phi2, W2, L2 = np.empty(n), np.empty(n), np.empty(n)
+    c2, phi2, W2, L2 = np.empty((n, 2)), np.empty(n), np.empty(n), np.empty(n)
     n = 0
     for k in range(K):
         if go[k]:
-            idx2[n] = idx[k]
             c2[n, 0], c2[n, 1] = uv[k, 0], uv[k, 1]
             phi2[n] = theta[k]
             w = width[k] if math.isfinite(width[k]) else W[k]
@@ -1268,7 +1282,7 @@ def pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, len
             ln = length[k] if math.isfinite(length[k]) and length[k] > 0 else L[k]
             W2[n], L2[n] = w, max(ln, 1.5 * w)
             n += 1
-    return idx2, c2, phi2, W2, L2
+    return c2, phi2, W2, L2
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -1322,8 +1336,7 @@ def warm_up():
     pass_finish(img, 1.0, P, xc, perp, det, off, cnt, ssr, lin, lout, lut, 4.0, 0.5, 4, 2.5,
                 10.0, 0.1, 1.0, 1.0, 0.5, rg, rg, rg, 2.0)
     duplicates(c, one, one, np.ones(1, np.bool_))
-    idx = np.zeros(1, np.int64)
-    pass_update(0, 2, c, one, one, one, idx, c, one, one, one, one, one, np.ones(1, np.bool_),
+    pass_update(0, 2, c, one, one, one, c, one, one, one, one, one, np.ones(1, np.bool_),
                 np.zeros((1, 7)), np.zeros(1, np.bool_), np.zeros(1, np.int64), 0.1, 0.05,
                 30.0, 1.0, 2.0)
     suppress(c, one, one)

@@ -151,9 +151,10 @@ def test_dark_markers_by_black_hat_equal_the_inverted_image(frames):
     assert n > 30 and scales == {1, 2}  # the compiled search and the reduced one
 
 
-def _reference_pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, length,
-                           ok, min_score, conv, more_below, w_lo, w_hi):
-    """refine.py's bookkeeping between passes in numpy: (final rows, their values, next pass)."""
+def _reference_pass_update(it, n_it, c, phi, W, L, uv, theta, sigma, score, width, length, ok,
+                           min_score, conv, more_below, w_lo, w_hi):
+    """refine.py's bookkeeping between passes in numpy: (the final ones' values and ok, in
+    candidate order; the next pass's start)."""
     with np.errstate(all="ignore"):
         hopeless = (score < min_score) | ~np.isfinite(uv).all(1)
         if it == n_it - 1:
@@ -169,15 +170,14 @@ def _reference_pass_update(it, n_it, c, phi, W, L, idx, uv, theta, sigma, score,
         Wn = np.where(np.isfinite(width[go]), width[go], W[go]).clip(w_lo, w_hi)
         Ln = np.where(np.isfinite(length[go]) & (length[go] > 0), length[go],
                       L[go]).clip(Wn * 1.5, None)
-    return idx[final], vals, ok[final], (idx[go], uv[go], theta[go], Wn, Ln)
+    return vals, ok[final], (uv[go], theta[go], Wn, Ln)
 
 
 def test_pass_update_matches_numpy():
     rng = np.random.default_rng(1)
     n_final = n_go = 0
     for t in range(200):
-        K, K0 = int(rng.integers(1, 12)), 15
-        idx = np.sort(rng.choice(K0, K, replace=False)).astype(np.int64)
+        K = int(rng.integers(1, 12))
         c = rng.uniform(0, 100, (K, 2))
         uv = c + rng.normal(0, 0.05, (K, 2)) * rng.choice([1, 20], (K, 1))
         uv[rng.random(K) < 0.1] = np.nan
@@ -190,19 +190,20 @@ def test_pass_update_matches_numpy():
         length = np.where(rng.random(K) < 0.2, rng.choice([np.nan, 0.0]), rng.uniform(15, 45, K))
         ok = rng.random(K) < 0.7
         it, n_it = int(rng.integers(0, 4)), 4
-        args = (it, n_it, c, phi, W, L, idx, uv, theta, sigma, score, width, length, ok)
+        args = (it, n_it, c, phi, W, L, uv, theta, sigma, score, width, length, ok)
         lims = (0.3, 0.05, 30.0, 3.0, 12.0)
-        out, out_ok = np.full((K0, 7), -7.0), np.zeros(K0, bool)
-        out_pass = np.full(K0, -1, np.int64)
-        nxt = _dk.pass_update(*args, out, out_ok, out_pass, *lims)
-        rows, vals, vok, want = _reference_pass_update(*args, *lims)
-        assert np.array_equal(np.flatnonzero(out_pass >= 0), rows)
-        assert (out_pass[rows] == it).all()
-        np.testing.assert_array_equal(out[rows], vals)
-        assert np.array_equal(out_ok[rows], vok)
+        n0 = int(rng.integers(0, 3))  # rows an earlier pass filled
+        out, out_ok = np.full((K + 3, 7), -7.0), np.zeros(K + 3, bool)
+        n_out = np.array([n0], np.int64)
+        nxt = _dk.pass_update(*args, out, out_ok, n_out, *lims)
+        vals, vok, want = _reference_pass_update(*args, *lims)
+        assert n_out[0] == n0 + len(vals)
+        assert (out[:n0] == -7.0).all() and (out[n_out[0]:] == -7.0).all()
+        np.testing.assert_array_equal(out[n0:n_out[0]], vals)
+        assert np.array_equal(out_ok[n0:n_out[0]], vok)
         for a, b in zip(nxt, want):
             np.testing.assert_array_equal(a, b)
-        n_final, n_go = n_final + len(rows), n_go + len(nxt[0])
+        n_final, n_go = n_final + len(vals), n_go + len(nxt[0])
     assert n_final > 100 and n_go > 100
 
 

@@ -97,24 +97,22 @@ def refine(img: np.ndarray, sign: float, cand: Candidates, config: DetectorConfi
     T = config.profiles_per_side
     n_it = max(1, config.iterations)
     checks = _checks(config, space.camera is not None)
-    out, out_ok = np.empty((K0, 7)), np.zeros(K0, bool)
-    out_pass = np.full(K0, -1, np.int64)  # the pass after which a candidate was final
-    idx = np.arange(K0)
+    # the final candidates, by the pass that finished them, then in candidate order
+    out, out_ok, n_out = np.empty((K0, 7)), np.empty(K0, bool), np.zeros(1, np.int64)
     for it in range(n_it):
         # the first pass from the rough candidate only has to get close: half the profiles
         T_it = max(4, T // 2) if it == 0 < n_it - 1 else T
         res = _pass(img, sign, c, phi, W, L, T_it, config, space, checks)
         # final after the last pass, or once a pass moved it by less than CONVERGED_PX (another
         # pass would sample the same profiles); hopeless ones are dropped (pass_update)
-        idx, c, phi, W, L = _k.pass_update(
-            it, n_it, c, phi, W, L, idx, *res, out, out_ok, out_pass,
-            0.4 * config.min_edge_fraction, CONVERGED_PX, MORE_PASSES_BELOW_PX, w_lo, w_hi)
-        if len(idx) == 0:
+        c, phi, W, L = _k.pass_update(
+            it, n_it, c, phi, W, L, *res, out, out_ok, n_out, 0.4 * config.min_edge_fraction,
+            CONVERGED_PX, MORE_PASSES_BELOW_PX, w_lo, w_hi)
+        if len(c) == 0:
             break
-    final = np.flatnonzero(out_pass >= 0)
-    rows = final[np.argsort(out_pass[final], kind="stable")]  # by pass, then candidate order
-    o = out[rows]
-    return Refined(o[:, :2], o[:, 2], o[:, 3], o[:, 4], o[:, 5], o[:, 6], out_ok[rows])
+    n = int(n_out[0])
+    return Refined(out[:n, :2], out[:n, 2], out[:n, 3], out[:n, 4], out[:n, 5], out[:n, 6],
+                   out_ok[:n])
 
 
 CONVERGED_PX = 0.05
