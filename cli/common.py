@@ -31,7 +31,7 @@ def user_errors(fn):
             signum = e.signum if isinstance(e, Interrupted) else signal.SIGINT
             name = signal.Signals(signum).name
             click.echo(f"interrupted ({name}): no output file was left half-written; run the "
-                       "same command again to resume", err=True)
+                       "same command again to start over", err=True)
             sys.exit(128 + signum)
         finally:
             for sig, old in handlers.items():
