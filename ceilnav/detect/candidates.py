@@ -51,6 +51,7 @@ Example:
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -133,19 +134,15 @@ def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1
     a_lo, a_hi, side_lo, side_hi = sp.a_lo, sp.a_hi, sp.side_lo, sp.side_hi
     thr = float(config.threshold_offset)
     if s == 1:
-        # the black-hat of a dark-marker image is the top-hat of its inverse, without inverting
-        top = cv2.morphologyEx(image, cv2.MORPH_TOPHAT if polarity > 0 else cv2.MORPH_BLACKHAT,
-                               sp.k_top)
-        mask = _mask(top, thr, sp.k_open)
-        arr = _k.candidate_search(mask, top, a_lo, side_lo, a_hi, side_hi, 0.5 * Wmin, k2_f, lim)
+        top, mask = _top_hat_mask(image, polarity, sp, thr)
+        arr = _k.candidate_search(mask, top, a_lo, side_lo, a_hi, side_hi, 0.5 * Wmin, k2_f,
+                                  lim)
         return Candidates(arr[:, :2].copy(), arr[:, 2].copy(), arr[:, 3].copy(),
                           arr[:, 4].copy())
-    bright = image if polarity > 0 else cv2.bitwise_not(image)
-    img = _reduce(bright, s)
+    bright = image if polarity > 0 else cv2.bitwise_not(image, dst=_buffers(image.shape, 1)[0])
     full_h, full_w = bright.shape
     kt_f = int(np.ceil(1.5 * config.width_px[1] + 1)) | 1
-    top = cv2.morphologyEx(img, cv2.MORPH_TOPHAT, sp.k_top)
-    mask = _mask(top, thr, sp.k_open)
+    top, mask = _top_hat_mask(_reduce(bright, s), 1, sp, thr)
     out = []
     for roi, dt, dmax, area, est, x, y in _blobs(mask, a_lo, side_lo, a_hi, side_hi):
         bh, bw = roi.shape
@@ -183,11 +180,38 @@ def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1
     return Candidates(centre, arr[:, 2], arr[:, 3] * s, arr[:, 4] * s)
 
 
-def _mask(top: np.ndarray, thr: float, k_open: np.ndarray) -> np.ndarray:
-    """Candidate mask (0/1 uint8): the top-hat above thr, opened with k_open (a square of 0.6 x
-    the smallest arm width: tile-grid lines and cables thinner than that vanish)."""
-    _, mask = cv2.threshold(top, thr, 1, cv2.THRESH_BINARY)
-    return cv2.morphologyEx(mask, cv2.MORPH_OPEN, k_open)
+def _top_hat_mask(image: np.ndarray, polarity: int, sp: SearchParams, thr: float) -> tuple:
+    """(top-hat, candidate mask) of a uint8 image (h, w), both (h, w) uint8 in this thread's
+    reused buffers: the white top-hat ``I - open(I)`` of bright markers or, for dark ones, the
+    black-hat ``close(I) - I`` (the top-hat of the inverted image, without inverting it), with
+    the square sp.k_top; the mask: the top-hat above thr, opened with sp.k_open (tile-grid lines
+    and cables thinner than 0.6 x the smallest arm width vanish)."""
+    bg, top, above, mask = _buffers(image.shape, 4)
+    if polarity > 0:
+        cv2.subtract(image, cv2.morphologyEx(image, cv2.MORPH_OPEN, sp.k_top, dst=bg), dst=top)
+    else:
+        cv2.subtract(cv2.morphologyEx(image, cv2.MORPH_CLOSE, sp.k_top, dst=bg), image, dst=top)
+    cv2.threshold(top, thr, 1, cv2.THRESH_BINARY, dst=above)
+    cv2.morphologyEx(above, cv2.MORPH_OPEN, sp.k_open, dst=mask)
+    return top, mask
+
+
+_BUFFERS = threading.local()
+
+
+def _buffers(shape, n: int) -> list:
+    """n uint8 images of this shape, the same ones on this thread's later calls (per shape and
+    count; at most 8 kept). Fresh 0.3 MB arrays per 640x480 frame come from mmap and are faulted
+    in and zeroed page by page, which cost about as much as the work on them."""
+    cache = getattr(_BUFFERS, "images", None)
+    if cache is None:
+        cache = _BUFFERS.images = {}
+    key = (tuple(shape), n)
+    if key not in cache:
+        if len(cache) >= 8:
+            cache.clear()
+        cache[key] = [np.empty(shape, np.uint8) for _ in range(n)]
+    return cache[key]
 
 
 def _plausible(e, lim) -> bool:
