@@ -50,7 +50,6 @@ Example:
 
 from __future__ import annotations
 
-import functools
 import threading
 from dataclasses import dataclass
 
@@ -58,7 +57,7 @@ import cv2
 import numpy as np
 
 from ceilnav import _detect_kernels as _k
-from ceilnav.detect.config import DetectorConfig
+from ceilnav.detect.config import DetectorConfig, per_config
 
 
 @dataclass
@@ -97,15 +96,9 @@ class SearchParams:
     k2_f: int
 
 
+@per_config
 def search_params(config: DetectorConfig) -> SearchParams:
-    """The candidate search's parameters for a config (computed once per hashable config)."""
-    try:
-        return _cached_search_params(config)
-    except TypeError:  # a config holding lists (unhashable)
-        return _search_params(config)
-
-
-def _search_params(config: DetectorConfig) -> SearchParams:
+    """The candidate search's parameters for a config (computed once per config)."""
     s = config.scale
     Lmin, Lmax = config.arm_length_px[0] / s, config.arm_length_px[1] / s
     Wmin, Wmax = config.width_px[0] / s, config.width_px[1] / s
@@ -121,9 +114,6 @@ def _search_params(config: DetectorConfig) -> SearchParams:
         # 0.6 x the smallest arm width: tile-grid lines and cables thinner than that vanish
         k_open=_rect(max(2, int(round(0.6 * Wmin)))),
         k2_f=max(3, int(round(0.85 * config.width_px[0]))))
-
-
-_cached_search_params = functools.lru_cache(maxsize=64)(_search_params)
 
 
 def find_candidates(image: np.ndarray, config: DetectorConfig, polarity: int = 1) -> Candidates:

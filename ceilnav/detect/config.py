@@ -18,6 +18,7 @@ Example:
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -123,3 +124,19 @@ class DetectorConfig:
     def with_(self, **kw) -> "DetectorConfig":
         """A copy with some fields changed."""
         return replace(self, **kw)
+
+
+def per_config(fn):
+    """``fn(config, *args)`` computed once per config and arguments (an LRU cache; a
+    DetectorConfig is frozen), or on every call for a config that cannot be hashed (one holding
+    lists); for what the detector derives from its settings on every frame."""
+    cached = functools.lru_cache(maxsize=64)(fn)
+
+    @functools.wraps(fn)
+    def wrapper(*args):
+        try:
+            return cached(*args)
+        except TypeError:  # unhashable arguments (fn's own TypeError comes again from here)
+            return fn(*args)
+
+    return wrapper

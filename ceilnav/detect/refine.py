@@ -51,7 +51,6 @@ a floor of 0.005 px.
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -59,7 +58,7 @@ import numpy as np
 
 from ceilnav import _detect_kernels as _k
 from ceilnav.detect.candidates import Candidates
-from ceilnav.detect.config import DetectorConfig
+from ceilnav.detect.config import DetectorConfig, per_config
 from ceilnav.detect.fitspace import FitSpace
 
 
@@ -123,24 +122,15 @@ SAMPLE_STEP_PX = 0.4
 MORE_PASSES_BELOW_PX = 30.0
 
 
+@per_config
 def _checks(config: DetectorConfig, with_camera: bool) -> tuple:
     """``pass_finish``'s arguments after T: the sigma inflation, the tip profiles' reach and the
-    checks' limits (refine.py's docstring); computed once per hashable config."""
-    try:
-        return _cached_checks(config, with_camera)
-    except TypeError:  # a config holding lists (unhashable)
-        return _checks_of(config, with_camera)
-
-
-def _checks_of(config: DetectorConfig, with_camera: bool) -> tuple:
+    checks' limits (refine.py's docstring); computed once per config."""
     return (SIGMA_INFLATION, 0.6 * config.arm_length_px[1], float(config.width_ratio[0]),
             float(config.max_residual_px), float(np.deg2rad(4.0 if with_camera else 8.0)),
             float(config.min_edge_fraction), tuple(map(float, config.width_px)),
             tuple(map(float, config.arm_length_px)), tuple(map(float, config.width_ratio)),
             float(config.border_margin_px))
-
-
-_cached_checks = functools.lru_cache(maxsize=64)(_checks_of)
 
 
 def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace, checks):
