@@ -5,7 +5,11 @@ Run: uv run python benchmarks/bench_localize.py [--quick] [--tracking-only] [--w
 
 Global localization: kidnapped-robot queries with 3 detections against random maps of 100 to
 100,000 crosses (density 0.8 per square metre). "correct" counts answers with status ok whose
-pose holds the truth within its covariance (chi-square, 3 dof, tail 1e-4). Tracking: Localizer.step with 5 detections per
+pose holds the truth within its covariance (chi-square, 3 dof, tail 1e-4). A burst of false
+detections: 3 or 4 true detections among 25 false ones (uniform in the image and in angle), and the
+25 false ones alone ("wrong ok" counts 'ok' answers away from the truth), on a 1,000-cross map;
+baseline in the same run: the same localizer trying only the 20 longest detection pairs (the
+default before the fallback to the other pairs). Tracking: Localizer.step with 5 detections per
 frame along a drive, after the first frame. Baselines measured in the same run:
 - global localization: a brute-force matcher that tries every ordered map pair within the
   camera's footprint for one detection pair (what the pair index avoids), on the maps where it
@@ -38,7 +42,9 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from ceilnav.angles import quarter_diff, wrap_pi  # noqa: E402
-from ceilnav.camera import Camera, Mount  # noqa: E402
+from dataclasses import replace  # noqa: E402
+
+from ceilnav.camera import Camera, CeilingRays, Mount  # noqa: E402
 from ceilnav.global_localization import GlobalLocalizer, footprint_diameter  # noqa: E402
 from ceilnav.localizer import Localizer, LocalizerConfig  # noqa: E402
 from ceilnav.sim.detections import simulate_detections  # noqa: E402
@@ -106,6 +112,40 @@ def bench_global(sizes, n_queries, rng):
                          p90_ms=1e3 * float(np.percentile(times, 90)),
                          correct=f"{correct}/{len(times)}",
                          brute_one_pair_ms=None if brute is None else 1e3 * brute))
+    return rows
+
+
+def bench_false_burst(n_queries, rng, n_true=3, n_false=25):
+    """Kidnapped queries with n_true true detections among n_false false ones, and the false
+    ones alone: the localizer as configured, and trying only the 20 longest pairs (baseline)."""
+    xyt = map_for_area(rng, 1000, density=0.8)
+    gl = GlobalLocalizer(xyt, CAM)
+    base = GlobalLocalizer(xyt, CAM, config=replace(gl.config, max_detection_pairs=20,
+                                                    max_detection_pairs_lost=20))
+    queries = []
+    for pose, uv, th in views(rng, xyt, n_queries, n_true):
+        fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (n_false, 2)),
+                             rng.uniform(0, np.pi / 2, n_false))
+        rays = CAM.unproject(uv, th)
+        both = CeilingRays(np.r_[rays.a, fake.a], np.r_[rays.phi, fake.phi],
+                           np.r_[rays.da_dq, fake.da_dq])
+        queries.append((pose, both, fake))
+    rows = []
+    for label, loc in (("all pairs if lost (default)", gl), ("20 longest pairs only", base)):
+        times, correct, wrong, wrong_false = [], 0, 0, 0
+        for pose, both, fake in queries:
+            t0 = time.perf_counter()
+            res = loc.localize(both, SIGMA_PX, SIGMA_TH)
+            times.append(time.perf_counter() - t0)
+            ok = res.status == "ok"
+            correct += bool(ok and consistent(res.best, pose))
+            wrong += bool(ok and not consistent(res.best, pose))
+            wrong_false += loc.localize(fake, SIGMA_PX, SIGMA_TH).status == "ok"
+        rows.append(dict(strategy=label, detections=f"{n_true} true + {n_false} false",
+                         correct=f"{correct}/{len(times)}", wrong_ok=wrong,
+                         false_only_ok=f"{wrong_false}/{len(times)}",
+                         median_ms=1e3 * float(np.median(times)),
+                         p90_ms=1e3 * float(np.percentile(times, 90))))
     return rows
 
 
@@ -209,6 +249,8 @@ def main():
     rng = np.random.default_rng(0)
     sizes = [100, 1000, 10000] if args.quick else [100, 1000, 10000, 100000]
     g = [] if args.tracking_only else bench_global(sizes, 20 if args.quick else 100, rng)
+    burst = [] if args.tracking_only else [
+        r for n_true in (3, 4) for r in bench_false_burst(20 if args.quick else 100, rng, n_true)]
     tr = bench_tracking(300 if args.quick else 2000, rng)
     print("| map crosses | indexed pairs | build (s) | median (ms) | p90 (ms) | correct | "
           "brute force, one pair (ms) |")
@@ -218,6 +260,14 @@ def main():
         print(f"| {r['map']} | {r['pairs']} | {r['build_s']:.2f} | {r['median_ms']:.2f} | "
               f"{r['p90_ms']:.2f} | {r['correct']} | {bf} |")
     print()
+    if burst:
+        print("| false-detection burst, 1,000 crosses | detections | correct ok | wrong ok | "
+              "false ones alone: ok | median (ms) | p90 (ms) |")
+        print("|---|---|---|---|---|---|---|")
+        for r in burst:
+            print(f"| {r['strategy']} | {r['detections']} | {r['correct']} | {r['wrong_ok']} | "
+                  f"{r['false_only_ok']} | {r['median_ms']:.2f} | {r['p90_ms']:.2f} |")
+        print()
     print(f"tracking step, 5 detections ({tr['frames_with_5']} frames): median "
           f"{tr['median_us']:.0f} us, p90 {tr['p90_us']:.0f} us; unprojection alone "
           f"{tr['unproject_only_median_us']:.0f} us (step / unprojection = "
@@ -232,7 +282,7 @@ def main():
               f"whole process {r['process_s']:.2f} s")
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(global_localization=g, tracking=tr, warm_up=w), f, indent=2)
+            json.dump(dict(global_localization=g, false_burst=burst, tracking=tr, warm_up=w), f, indent=2)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,9 @@ found together:
 1. Every pair of detections (a, b) gives two pose invariants, its length ``|p_b - p_a|`` and its
    relative angle ``phi_b - phi_a (mod pi/2)``. The map's ``PairIndex`` returns the ordered map
    pairs (i, j) within a tolerance set by the detection noise and the map's own uncertainty.
+   The ``max_detection_pairs`` longest pairs are tried first (a long baseline fixes the heading
+   best); if they leave the robot lost (among many false detections every one of them may hold
+   one), the others, up to ``max_detection_pairs_lost`` pairs in all.
 2. Each match (a->i, b->j) fixes the pose by the seed's 1.4 (heading from the baseline, unique
    modulo 2 pi), checked against the arms' heading (modulo pi/2).
 3. Each candidate pose is verified against all detections: a detection that lands on a map cross
@@ -45,8 +48,6 @@ the pair invariants in metres depend on the depth the detection is placed at.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from itertools import combinations
-
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.stats import binom, chi2
@@ -67,7 +68,8 @@ class GlobalLocalizationConfig:
     n_sigma: float = 4.0  # pair-query tolerance, in standard deviations
     map_sigma_xy: float = 0.002  # m
     map_sigma_theta: float = np.radians(0.1)  # rad
-    max_detection_pairs: int = 20
+    max_detection_pairs: int = 20  # the longest detection pairs tried first
+    max_detection_pairs_lost: int = 400  # if those leave the robot lost: this many in all
     max_hypotheses: int = 8  # distinct hypotheses refined and returned
     gate_p: float = 1e-3  # inlier gate: chi-square tail probability, 3 dof
     outlier_cost: float = 15.0  # log-likelihood cost of a detection no cross explains
@@ -149,7 +151,22 @@ class GlobalLocalizer:
                         for d in self.level_depth]
         if n == 1:
             return self._one_cross(obs_by_level)
-        cands, n_chance = self._pair_candidates(obs_by_level)
+        pairs = _pairs_longest_first(obs_by_level[0].p)
+        tried = pairs[:self.config.max_detection_pairs]
+        cands, n_chance = self._pair_candidates(obs_by_level, tried)
+        res = self._judge(cands, n_chance, obs_by_level)
+        more = pairs[len(tried):self.config.max_detection_pairs_lost]
+        if res.status == "lost" and len(more):
+            # among many false detections the longest pairs may all hold one: try the others,
+            # and count the chance candidates of every query made (step 5 stays honest)
+            extra, extra_chance = self._pair_candidates(obs_by_level, more)
+            res = self._judge(np.concatenate([cands, extra]), n_chance + extra_chance,
+                              obs_by_level)
+        return res
+
+    def _judge(self, cands, n_chance: float, obs_by_level) -> GlobalResult:
+        """Verify and rank candidate poses (K, 3), then test the best against chance (step 5)."""
+        n = len(obs_by_level[0])
         if len(cands) == 0:
             return GlobalResult("lost", reason="no pair of detections matches a pair of map crosses")
         scores, _, _ = self._verify(cands, obs_by_level)
@@ -193,56 +210,52 @@ class GlobalLocalizer:
         status = "ambiguous" if len(hyps) > 1 else "ok"
         return GlobalResult(status, hyps, probs, reason="one cross: a quarter-turn symmetry")
 
-    def _pair_candidates(self, obs_by_level):
-        """Candidate poses (K, 3) from matching detection pairs to map pairs, and Lambda, the
-        number of candidates that false detections would give on average (docstring, step 5)."""
-        cfg, n = self.config, len(obs_by_level[0])
-        n_chance = 0.0
-        det_pairs = list(combinations(range(n), 2))
-        if len(det_pairs) > cfg.max_detection_pairs:  # prefer long baselines: better heading
-            base = obs_by_level[0].p
-            lengths = [np.linalg.norm(base[a] - base[b]) for a, b in det_pairs]
-            det_pairs = [det_pairs[k] for k in np.argsort(lengths)[::-1][:cfg.max_detection_pairs]]
-        out = []
-        n_levels = len(self.levels)
-        for a, b in det_pairs:
-            for la in range(n_levels):
-                for lb in range(n_levels):
-                    oa, ob = obs_by_level[la], obs_by_level[lb]
-                    dp = ob.p[b] - oa.p[a]
-                    d = float(np.hypot(*dp))
-                    u = dp / max(d, 1e-12)
-                    var_d = u @ (oa.cov_p[a] + ob.cov_p[b]) @ u + 2 * cfg.map_sigma_xy ** 2
-                    var_t = oa.sigma_phi[a] ** 2 + ob.sigma_phi[b] ** 2 + 2 * cfg.map_sigma_theta ** 2
-                    dth = ob.phi[b] - oa.phi[a]
-                    tol_d, tol_t = cfg.n_sigma * np.sqrt(var_d), cfg.n_sigma * np.sqrt(var_t)
-                    tol_arm = cfg.n_sigma * np.sqrt(oa.sigma_phi[a] ** 2
-                                                    + cfg.map_sigma_theta ** 2)
-                    n_len = np.searchsorted(self._pair_d_sorted, d + tol_d, "right") \
-                        - np.searchsorted(self._pair_d_sorted, d - tol_d, "left")
-                    n_chance += n_len * min(1.0, 2 * tol_t / QUARTER) \
-                        * min(1.0, 2 * tol_arm / QUARTER)
-                    hits = self.index.query(d, dth, tol_d, tol_t)
-                    if n_levels > 1 and len(hits):
-                        lv = self.level_of[hits]
-                        hits = hits[(lv[:, 0] == la) & (lv[:, 1] == lb)]
-                    if len(hits) == 0:
-                        continue
-                    out.append(self._poses_from_pairs(hits, oa.xyt[a], ob.xyt[b], tol_arm))
+    def _pair_candidates(self, obs_by_level, det_pairs=None):
+        """Candidate poses (K, 3) from matching detection pairs ``det_pairs`` (P, 2) (default:
+        every pair) to map pairs, and Lambda, the number of candidates that false detections
+        would give on average in those queries (docstring, step 5)."""
+        cfg = self.config
+        if det_pairs is None:
+            det_pairs = _pairs_longest_first(obs_by_level[0].p)
+        a, b = det_pairs[:, 0], det_pairs[:, 1]
+        n_chance, out = 0.0, []
+        for la, oa in enumerate(obs_by_level):
+            for lb, ob in enumerate(obs_by_level):
+                dp = ob.p[b] - oa.p[a]  # (P, 2)
+                d = np.hypot(dp[:, 0], dp[:, 1])
+                u = dp / np.maximum(d, 1e-12)[:, None]
+                var_d = np.einsum("pi,pij,pj->p", u, oa.cov_p[a] + ob.cov_p[b], u) \
+                    + 2 * cfg.map_sigma_xy ** 2
+                var_t = oa.sigma_phi[a] ** 2 + ob.sigma_phi[b] ** 2 + 2 * cfg.map_sigma_theta ** 2
+                tol_d, tol_t = cfg.n_sigma * np.sqrt(var_d), cfg.n_sigma * np.sqrt(var_t)
+                tol_arm = cfg.n_sigma * np.sqrt(oa.sigma_phi[a] ** 2 + cfg.map_sigma_theta ** 2)
+                n_len = np.searchsorted(self._pair_d_sorted, d + tol_d, "right") \
+                    - np.searchsorted(self._pair_d_sorted, d - tol_d, "left")
+                n_chance += float(np.sum(n_len * np.minimum(1.0, 2 * tol_t / QUARTER)
+                                         * np.minimum(1.0, 2 * tol_arm / QUARTER)))
+                hits, q = self.index.query_many(d, ob.phi[b] - oa.phi[a], tol_d, tol_t)
+                if len(self.levels) > 1 and len(hits):
+                    lv = self.level_of[hits]
+                    keep = (lv[:, 0] == la) & (lv[:, 1] == lb)
+                    hits, q = hits[keep], q[keep]
+                if len(hits):
+                    out.append(self._poses_from_pairs(hits, oa.xyt[a[q]], ob.xyt[b[q]], tol_arm[q]))
         return (np.concatenate(out) if out else np.zeros((0, 3))), n_chance
 
     def _poses_from_pairs(self, hits, obs_a, obs_b, tol_arm) -> np.ndarray:
-        """Vectorised 1.4: poses (K, 3) for map pairs hits (K, 2) seen as obs_a, obs_b (3,)."""
+        """Vectorised 1.4: poses (K', 3) for map pairs hits (K, 2) seen as obs_a, obs_b (K, 3),
+        those whose arms agree with the baseline's heading within tol_arm (K,)."""
         mi, mj = self.xyt[hits[:, 0]], self.xyt[hits[:, 1]]
-        dpx, dpy = obs_a[0] - obs_b[0], obs_a[1] - obs_b[1]
+        dpx, dpy = obs_a[:, 0] - obs_b[:, 0], obs_a[:, 1] - obs_b[:, 1]
         dmx, dmy = mi[:, 0] - mj[:, 0], mi[:, 1] - mj[:, 1]
         theta = np.arctan2(-dpy * dmx + dpx * dmy, dpx * dmx + dpy * dmy)
         # the arms must agree with the baseline's heading (mod pi/2)
-        keep = np.abs(quarter_diff(mi[:, 2] - theta, obs_a[2])) <= tol_arm
-        theta, mi, mj = theta[keep], mi[keep], mj[keep]
+        keep = np.abs(quarter_diff(mi[:, 2] - theta, obs_a[:, 2])) <= tol_arm
+        theta, mi, mj, obs_a, obs_b = theta[keep], mi[keep], mj[keep], obs_a[keep], obs_b[keep]
         c, s = np.cos(theta), np.sin(theta)
-        x = 0.5 * (mi[:, 0] + mj[:, 0] - c * (obs_a[0] + obs_b[0]) + s * (obs_a[1] + obs_b[1]))
-        y = 0.5 * (mi[:, 1] + mj[:, 1] - s * (obs_a[0] + obs_b[0]) - c * (obs_a[1] + obs_b[1]))
+        sx, sy = obs_a[:, 0] + obs_b[:, 0], obs_a[:, 1] + obs_b[:, 1]
+        x = 0.5 * (mi[:, 0] + mj[:, 0] - c * sx + s * sy)
+        y = 0.5 * (mi[:, 1] + mj[:, 1] - s * sx - c * sy)
         return np.c_[x, y, theta]
 
     def _verify(self, poses, obs_by_level):
@@ -301,6 +314,14 @@ class GlobalLocalizer:
             pose = est.pose
         scores, assign, inl = self._verify(pose[None], obs_by_level)
         return Hypothesis(pose, est.cov, float(scores[0]), int(inl[0].sum()), assign[0])
+
+
+def _pairs_longest_first(p) -> np.ndarray:
+    """Every pair (a, b), a < b, of the detections at planar points p (N, 2): (P, 2), longest
+    baseline first (a long baseline fixes the heading best)."""
+    a, b = np.triu_indices(len(p), 1)
+    order = np.argsort(-np.hypot(*(p[b] - p[a]).T), kind="stable")
+    return np.c_[a, b][order]
 
 
 def _obs_at_depths(obs_by_level, levels, rows) -> PlanarObs:

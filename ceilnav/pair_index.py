@@ -56,14 +56,22 @@ class PairIndex:
 
     def query(self, d: float, dtheta: float, tol_d: float, tol_theta: float) -> np.ndarray:
         """Map pairs (M, 2) with |d_ij - d| <= tol_d and |dtheta_ij - dtheta| <= tol_theta (mod pi/2)."""
-        if self._tree is None or d > self.max_dist + tol_d:
-            return np.zeros((0, 2), int)
-        key = np.array([d / self.scale_d, wrap_quarter(dtheta) / self.scale_theta])
-        key[1] = min(key[1], np.nextafter(self._box[1], 0))
-        r = max(tol_d / self.scale_d, tol_theta / self.scale_theta)
-        hits = np.asarray(self._tree.query_ball_point(key, r, p=np.inf), int)
-        if len(hits):
-            keep = ((np.abs(self.d[hits] - d) <= tol_d)
-                    & (np.abs(quarter_diff(self.dtheta[hits], dtheta)) <= tol_theta))
-            hits = hits[keep]
-        return self.pairs[hits]
+        return self.query_many([d], [dtheta], [tol_d], [tol_theta])[0]
+
+    def query_many(self, d, dtheta, tol_d, tol_theta) -> tuple[np.ndarray, np.ndarray]:
+        """Q queries at once (each argument (Q,)): the map pairs hit (H, 2) and the query of
+        each (H,), in query order."""
+        d, dtheta, tol_d, tol_theta = (np.asarray(v, float) for v in (d, dtheta, tol_d, tol_theta))
+        live = np.flatnonzero(d <= self.max_dist + tol_d)
+        if self._tree is None or len(live) == 0:
+            return np.zeros((0, 2), int), np.zeros(0, int)
+        key = np.c_[d[live] / self.scale_d,
+                    np.minimum(wrap_quarter(dtheta[live]) / self.scale_theta,
+                               np.nextafter(self._box[1], 0))]
+        r = np.maximum(tol_d[live] / self.scale_d, tol_theta[live] / self.scale_theta)
+        found = self._tree.query_ball_point(key, r, p=np.inf)  # (L,) lists
+        q = np.repeat(live, [len(f) for f in found])
+        hits = np.fromiter((h for f in found for h in f), int, len(q))
+        keep = ((np.abs(self.d[hits] - d[q]) <= tol_d[q])
+                & (np.abs(quarter_diff(self.dtheta[hits], dtheta[q])) <= tol_theta[q]))
+        return self.pairs[hits[keep]], q[keep]

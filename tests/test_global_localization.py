@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera, Mount
+from ceilnav.camera import Camera, CeilingRays, Mount
 from ceilnav.global_localization import GlobalLocalizer
 from ceilnav.pair_index import PairIndex
 from ceilnav.sim.detections import simulate_detections
@@ -73,7 +73,6 @@ def test_false_detections_do_not_win():
         # two false detections anywhere in the image
         q = rng.uniform([40, 40], [600, 440], (2, 2))
         fake = CAM.unproject(q, rng.uniform(0, np.pi / 2, 2))
-        from ceilnav.camera import CeilingRays
         both = CeilingRays(np.r_[rays.a, fake.a], np.r_[rays.phi, fake.phi],
                            np.r_[rays.da_dq, fake.da_dq])
         res = gl.localize(both, SIGMA_PX, SIGMA_TH)
@@ -137,7 +136,6 @@ def test_a_pair_of_false_detections_is_no_better_than_chance():
         assert any(np.hypot(*(h.pose[:2] - pose[:2])) < 0.005 for h in alone.hypotheses)
         fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (25, 2)),
                              rng.uniform(0, np.pi / 2, 25))
-        from ceilnav.camera import CeilingRays
         res = gl.localize(CeilingRays(fake.a, fake.phi, fake.da_dq), SIGMA_PX, SIGMA_TH)
         if res.hypotheses:  # only false detections: whatever matched is chance
             n_rejected += res.status == "lost" and "chance" in res.reason
@@ -147,7 +145,6 @@ def test_a_pair_of_false_detections_is_no_better_than_chance():
     for pose, rays in kidnapped_views(rng, xyt, 6, n_det=3):
         fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (10, 2)),
                              rng.uniform(0, np.pi / 2, 10))
-        from ceilnav.camera import CeilingRays
         both = CeilingRays(np.r_[rays.a, fake.a], np.r_[rays.phi, fake.phi],
                            np.r_[rays.da_dq, fake.da_dq])
         res = gl.localize(both, SIGMA_PX, SIGMA_TH)
@@ -155,4 +152,28 @@ def test_a_pair_of_false_detections_is_no_better_than_chance():
         assert res.status != "ok" or right
         assert not (right and "chance" in res.reason)  # a true triple is never called chance
         n_ok += res.status == "ok"
-    assert n_ok >= 4  # (lost otherwise: the true pair not among the longest 20 pairs tried)
+    assert n_ok == 6
+
+
+def test_three_true_crosses_among_many_false_ones_are_found():
+    """3 true detections among 25 false ones: the 20 longest pairs usually all hold a false one
+    (then the others are tried); the robot is placed every time, and 25 false detections alone
+    never give 'ok'."""
+    rng = np.random.default_rng(11)
+    xyt = jittered_grid(rng, 10, 8, 1.2, 0.2)
+    gl = GlobalLocalizer(xyt, CAM)
+    for pose, rays in kidnapped_views(rng, xyt, 12, n_det=3):
+        fake = CAM.unproject(rng.uniform([30, 30], [610, 450], (25, 2)),
+                             rng.uniform(0, np.pi / 2, 25))
+        for n_true in (3, 0):
+            both = CeilingRays(np.r_[rays.a[:n_true], fake.a], np.r_[rays.phi[:n_true], fake.phi],
+                               np.r_[rays.da_dq[:n_true], fake.da_dq])
+            res = gl.localize(both, SIGMA_PX, SIGMA_TH)
+            if n_true == 0:
+                assert res.status != "ok", res.best.pose
+                continue
+            assert res.status == "ok", res.reason
+            assert np.hypot(*(res.best.pose[:2] - pose[:2])) < 0.005
+            assert abs(wrap_pi(res.best.pose[2] - pose[2])) < np.radians(0.3)
+            assert res.best.n_inliers == 3
+            assert set(np.flatnonzero(res.best.assignment >= 0)) == {0, 1, 2}
