@@ -29,7 +29,7 @@ kernel                    what
 ``component_estimates``   labelling (8-connected) and the estimate of each component of cross size
 ``chamfer_dt``            cv2.distanceTransform(DIST_L2, 5) of a zero-padded mask, bit for bit
 ``half_level_mask``       the mask's pixels above half its 90th-percentile top-hat value (split)
-``binary_open``           cv2.morphologyEx(MORPH_OPEN) of a 0/1 mask with a square, bit for bit
+``binary_open``           the opening of a 0/1 mask by a square (cv2.erode, cv2.dilate), bit for bit
 ``split_estimates``       the estimates of the cross-like parts of a blob that is not one cross
 ``candidate_search``      the candidate search after the mask: blobs, lone crosses, splits
 ``blob_estimate``         a candidate blob's centre, arm angle, width and length (candidates.py)
@@ -834,13 +834,11 @@ def _shift_or(out, m, n, dst, src):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _shifted(buf, k, step, lo, hi, any_one):
+def _shifted(buf, k, a, step, lo, hi, any_one):
     """AND (OR, any_one) of a flat uint8 buffer with itself shifted by d * step for d in
-    -a .. k - 1 - a (a = k // 2), at the positions lo .. hi - 1 whose shifts stay in [lo', hi')
+    -a .. k - 1 - a, at the positions lo .. hi - 1 whose shifts stay in [lo', hi')
     (rows outside the image do not count); returns the result."""
     out = buf.copy()
-    a = k // 2
-    n = buf.shape[0]
     for d in range(-a, k - a):
         if d == 0:
             continue
@@ -857,9 +855,13 @@ def _shifted(buf, k, step, lo, hi, any_one):
 
 @numba.njit(cache=True, error_model="numpy")
 def binary_open(m, k):
-    """``cv2.morphologyEx(m, cv2.MORPH_OPEN, k x k rectangle)`` of a 0/1 uint8 mask (h, w), bit
-    for bit: erosion then dilation over the same window (offsets -a .. k - 1 - a, a = k // 2,
-    OpenCV's anchor), pixels outside the mask not counted (cv2's default border value).
+    """The opening of a 0/1 uint8 mask (h, w) by a k x k square: the union of the k x k squares
+    that fit in the mask, pixels outside it not counted. Erosion over the offsets -a .. k - 1 - a
+    (a = k // 2), then dilation over the reflected ones, -(k - 1 - a) .. a; bit for bit
+    ``cv2.dilate(cv2.erode(m, K, anchor=(a, a)), K, anchor=(k-1-a, k-1-a))``. For odd k that is
+    ``cv2.morphologyEx(MORPH_OPEN)``; for even k OpenCV's opening dilates over the same offsets
+    as it erodes and so moves the result by one pixel right and down, which would move every
+    candidate by (+1, +1).
 
     The mask sits in a flat buffer with k pad columns either side: ones for the erosion, zeros
     for the dilation, so that each pass along the rows is one AND (OR) of the whole buffer with
@@ -872,11 +874,12 @@ def binary_open(m, k):
     buf = np.ones(N, np.uint8)
     for i in range(h):
         buf[i * Wp + k:i * Wp + k + w] = m[i]
-    buf = _shifted(_shifted(buf, k, 1, 0, N, False), k, Wp, 0, N, False)  # erosion
+    a, b = k // 2, k - 1 - k // 2
+    buf = _shifted(_shifted(buf, k, a, 1, 0, N, False), k, a, Wp, 0, N, False)  # erosion
     for i in range(h):  # zeros beside the eroded mask for the dilation
         buf[i * Wp:i * Wp + k] = 0
         buf[i * Wp + k + w:(i + 1) * Wp] = 0
-    buf = _shifted(_shifted(buf, k, 1, 0, N, True), k, Wp, 0, N, True)  # dilation
+    buf = _shifted(_shifted(buf, k, b, 1, 0, N, True), k, b, Wp, 0, N, True)  # dilation
     out = np.empty((h, w), np.uint8)
     for i in range(h):
         out[i] = buf[i * Wp + k:i * Wp + k + w]

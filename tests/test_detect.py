@@ -256,6 +256,46 @@ def test_crosses_just_above_the_third_pass_limit(length_px):
     assert np.sqrt(np.mean(np.square(errs))) < 0.04
 
 
+def _exact_cross_image(size, crosses, bg=200.0, fg=40.0, blur_px=0.8, ss=16):
+    """A render that shares nothing with ceilnav.sim: each pixel's area covered by a cross
+    (c (2,), tip-to-tip L, arm width W, angle phi; raw pixels, centres at integers; crosses apart),
+    from ss x ss samples at the centres of its sub-pixels, then a Gaussian blur. No noise."""
+    w, h = size
+    cover = np.zeros((h, w))
+    off = (np.arange(ss) + 0.5) / ss - 0.5
+    for c, L, W, phi in crosses:
+        u0, v0 = (int(np.floor(x - L)) for x in c)
+        n = int(2 * L) + 2
+        U, V = np.meshgrid((np.arange(u0, u0 + n)[:, None] + off).ravel(),
+                           (np.arange(v0, v0 + n)[:, None] + off).ravel())
+        x = np.abs((U - c[0]) * np.cos(phi) + (V - c[1]) * np.sin(phi))
+        y = np.abs(-(U - c[0]) * np.sin(phi) + (V - c[1]) * np.cos(phi))
+        inside = ((x <= L / 2) & (y <= W / 2)) | ((x <= W / 2) & (y <= L / 2))
+        cover[v0:v0 + n, u0:u0 + n] += inside.reshape(n, ss, n, ss).mean((1, 3))
+    img = cv2.GaussianBlur(bg + (fg - bg) * cover, (0, 0), blur_px)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+@pytest.mark.parametrize("L, W", [(30.0, 3.6), (60.0, 12.0)])
+def test_centres_are_unbiased_on_an_independent_render(L, W):
+    """Thin (3.6 px arms) and ordinary crosses in an exact area-sampled render, default settings,
+    random sub-pixel positions and angles: no bias in u or v. (The candidate mask's opening with
+    an even square used to move every candidate by (+1, +1) px; from there two refinement passes
+    left thin blurred crosses 0.09 px off, right and down.)"""
+    rng = np.random.default_rng(int(L))
+    errs = []
+    for _ in range(4):
+        crosses = [(np.array([80.0 + 160 * i, 120.0 + 240 * j]) + rng.uniform(-0.5, 0.5, 2), L, W,
+                    rng.uniform(0, np.pi / 2)) for i in range(4) for j in range(2)]
+        det = detect_crosses(_exact_cross_image((640, 480), crosses))
+        assert len(det) == len(crosses)
+        for c, *_ in crosses:
+            errs.append(det.uv[np.argmin(np.hypot(*(det.uv - c).T))] - c)
+    e = np.array(errs)  # (32, 2)
+    assert np.all(np.abs(e.mean(0)) < 0.01), e.mean(0)
+    assert np.sqrt(np.mean(np.sum(e ** 2, 1))) < (0.04 if W < 5 else 0.02)
+
+
 # ---------------------------------------------------------------- compiled kernels vs numpy
 # The numpy forms below are the specifications of ceilnav._detect_kernels (the array code the
 # kernels replaced); the kernels must agree to 1e-9 px on candidates of rendered frames.

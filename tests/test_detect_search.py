@@ -1,6 +1,7 @@
 """The compiled candidate search and refinement loop against their OpenCV / numpy specifications.
 
-``_detect_kernels.binary_open`` is ``cv2.morphologyEx(MORPH_OPEN)``; ``split_estimates`` and
+``_detect_kernels.binary_open`` is the opening by a square written with ``cv2.erode`` and
+``cv2.dilate`` (``_open``), and it does not move the mask; ``split_estimates`` and
 ``candidate_search`` are the candidate search of candidates.py written with OpenCV openings and
 Python loops (``_reference_split``, ``_reference_search``); ``pass_update`` is refine.py's
 between-pass bookkeeping in numpy; ``suppress`` is detector.py's duplicate suppression as a
@@ -26,20 +27,39 @@ def _rect(k):
     return cv2.getStructuringElement(cv2.MORPH_RECT, (int(k), int(k)))
 
 
-def test_binary_open_matches_opencv():
-    """Bit for bit, odd and even sizes (OpenCV's anchor k // 2), thin and empty masks."""
+def _open(m, k):
+    """The opening by a k x k square with OpenCV: erosion at its anchor a = k // 2, dilation at
+    the reflected one (for odd k, cv2.morphologyEx(MORPH_OPEN))."""
+    a, b = k // 2, k - 1 - k // 2
+    return cv2.dilate(cv2.erode(m, _rect(k), anchor=(a, a)), _rect(k), anchor=(b, b))
+
+
+def test_binary_open_matches_opencv_and_does_not_move_the_mask():
+    """Bit for bit, odd and even sizes, thin and empty masks; the opening of a mask with a zero
+    border commutes with a half turn (it is the union of the squares that fit: nothing moves),
+    which
+    cv2.morphologyEx(MORPH_OPEN) with an even square does not: it moves the mask by (+1, +1)."""
     rng = np.random.default_rng(0)
-    n = 0
+    n = moved = 0
     for t in range(150):
         h, w = (int(x) for x in rng.integers(1, 70, 2))
         m = (rng.random((h, w)) < rng.uniform(0.3, 0.95)).astype(np.uint8)
         if t % 7 == 0:
             m[:] = 0
         for k in (2, 3, 4, 5, 8, 11):
-            want = cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k))
-            assert np.array_equal(_dk.binary_open(m, k), want), (h, w, k)
+            want = _open(m, k)
+            got = _dk.binary_open(m, k)
+            assert np.array_equal(got, want), (h, w, k)
+            mp = np.pad(m, k)  # (at the image border the squares hanging out differ by side)
+            assert np.array_equal(_dk.binary_open(mp[::-1, ::-1].copy(), k)[::-1, ::-1],
+                                  _dk.binary_open(mp, k))
+            assert np.array_equal(_cand.binary_open(m, _rect(k)), want)
+            if k % 2:
+                assert np.array_equal(cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k)), want)
+            else:
+                moved += not np.array_equal(cv2.morphologyEx(m, cv2.MORPH_OPEN, _rect(k)), want)
             n += int(want.any())
-    assert n > 300  # not all empty
+    assert n > 300 and moved > 100  # not all empty; OpenCV's even opening moves most masks
 
 
 def _frames(n, seed=3):
@@ -71,7 +91,7 @@ def _search_inputs(img, cfg, sign):
     bright = img if sign > 0 else 255 - img
     top = cv2.morphologyEx(bright, cv2.MORPH_TOPHAT, _rect(int(np.ceil(1.5 * Wmax + 1)) | 1))
     _, mask = cv2.threshold(top, float(cfg.threshold_offset), 1, cv2.THRESH_BINARY)
-    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, _rect(max(2, int(round(0.6 * Wmin)))))
+    mask = _open(mask, max(2, int(round(0.6 * Wmin))))
     area = lambda L, r: L * L * (2 * r - r * r)  # noqa: E731
     a_lo = 0.5 * max(area(Lmin, rlo), Wmin * (2 * Lmin - Wmin))
     a_hi = 1.6 * min(area(Lmax, rhi), Wmax * (2 * Lmax - Wmax))
@@ -83,9 +103,9 @@ def _search_inputs(img, cfg, sign):
 def _reference_split(m0, dt, top, k_min, a_lo, a_hi, side_lo, side_hi):
     """The split with OpenCV's openings (candidates.py before it was compiled)."""
     kcs = {int(round(0.6 * float(dt.max()) / 0.71)), int(k_min)}
-    masks = [cv2.morphologyEx(m0, cv2.MORPH_OPEN, _rect(kc)) for kc in sorted(kcs) if kc >= 2]
+    masks = [_open(m0, kc) for kc in sorted(kcs) if kc >= 2]
     hi = _dk.half_level_mask(np.ascontiguousarray(top), m0)
-    masks.append(cv2.morphologyEx(hi, cv2.MORPH_OPEN, _rect(max(2, int(k_min)))))
+    masks.append(_open(hi, max(2, int(k_min))))
     parts = [_dk.component_estimates(m, 0.6 * a_lo, a_hi, 0.7 * side_lo, side_hi) for m in masks]
     return np.concatenate(parts) if parts else np.zeros((0, 5))
 

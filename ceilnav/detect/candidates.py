@@ -9,7 +9,9 @@ On an image where the markers are bright (a dark-polarity image is inverted firs
    lighting gradient and vignetting under them; a cross touching a panel comes out cut free
    of it (a bright cross on a brighter panel loses the part on the panel);
 2. threshold ``top-hat > threshold_offset``, opening with a square of 0.6 x the smallest arm
-   width: tile-grid lines and cables thinner than that vanish;
+   width: tile-grid lines and cables thinner than that vanish (``binary_open``: the true opening,
+   which for an even square OpenCV's ``MORPH_OPEN`` is not: it moves the mask one pixel right
+   and down);
 3. blobs (8-connected, from the mask's runs in one compiled call): one of cross size, square
    bounding box (a cross is symmetric under a quarter turn) and cross shape is a candidate. Any
    other one with something as thick as a cross centre in it (a cross crossed by a cable or tile
@@ -28,8 +30,8 @@ after the image-wide top-hat, threshold and opening (OpenCV's, vectorised) is on
 ``candidate_search``: ``mask_blobs`` scans the mask for runs (8 zero bytes at a time), labels them
 by union-find (8-connected) and gives every blob of cross extent its box, pixel count, pixels,
 distances (the exact values of ``cv2.distanceTransform(DIST_L2, 5)``) and, for a
-lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others (``binary_open``,
-bit for bit ``cv2.morphologyEx(MORPH_OPEN)``; ``component_estimates`` labels the opened masks and
+lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others
+(``_detect_kernels.binary_open``, bit for bit this module's ``binary_open``; ``component_estimates`` labels the opened masks and
 estimates their parts of cross size; ``half_level_mask`` gives the half-contrast mask). The
 candidates are those of the Python loop with OpenCV openings it replaced, in the same order
 (tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
@@ -44,8 +46,8 @@ Example:
     array(...)
     >>> from ceilnav.detect.config import DetectorConfig
     >>> c = find_candidates(255 - img, DetectorConfig(arm_length_px=(30, 60)))
-    >>> len(c), bool(np.abs(c.centre - [80, 59]).max() <= 1.0)  # rough: refine.py does the rest
-    (1, True)
+    >>> c.centre.tolist(), c.width.tolist(), c.length.tolist()  # a symmetric blob: its centre
+    ([[80.0, 59.0]], [9.0], [41.0])
 """
 
 from __future__ import annotations
@@ -182,8 +184,28 @@ def _top_hat_mask(image: np.ndarray, polarity: int, sp: SearchParams, thr: float
     else:
         cv2.subtract(cv2.morphologyEx(image, cv2.MORPH_CLOSE, sp.k_top, dst=bg), image, dst=top)
     cv2.threshold(top, thr, 1, cv2.THRESH_BINARY, dst=above)
-    cv2.morphologyEx(above, cv2.MORPH_OPEN, sp.k_open, dst=mask)
+    binary_open(above, sp.k_open, dst=mask, tmp=bg)
     return top, mask
+
+
+def binary_open(m: np.ndarray, kernel: np.ndarray, dst=None, tmp=None) -> np.ndarray:
+    """The opening of a 0/1 uint8 mask (h, w) by a k x k kernel, not moved: erosion anchored at
+    (a, a), a = k // 2 (OpenCV's), then dilation at the reflected anchor (k - 1 - a, k - 1 - a).
+    ``cv2.morphologyEx(MORPH_OPEN)`` dilates at the same anchor as it erodes, which for an even k
+    moves the result by one pixel right and down, and every candidate with it. dst, tmp: (h, w)
+    uint8 outputs to reuse (tmp is overwritten).
+
+    Example:
+        >>> m = np.zeros((8, 8), np.uint8); m[2:6, 3:5] = 1
+        >>> bool((binary_open(m, np.ones((2, 2), np.uint8)) == m).all())
+        True
+    """
+    k = kernel.shape[0]
+    a, b = k // 2, k - 1 - k // 2
+    if a == b:
+        return cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel, dst=dst)
+    eroded = cv2.erode(m, kernel, dst=tmp, anchor=(a, a))
+    return cv2.dilate(eroded, kernel, dst=dst, anchor=(b, b))
 
 
 _BUFFERS = threading.local()
