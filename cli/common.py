@@ -64,18 +64,24 @@ def detect_with_progress(drive, calib=None, detector_config=None, jobs=None, deb
                          or_detections: bool = True):
     """Run the cross detector over a drive with a progress bar (survey detect, localize, ...).
 
-    Before the long run every image's header is checked (``check_images``); a drive where no
-    cross is found at all is an error that says whether the images are blank.
+    Before the long run every image's header is checked (``check_images``); without settings
+    (detector_config, a settings file) the crosses' sizes and polarity are measured on a sample
+    of frames first (``config_for_drive``) and said in one line. A drive where no cross is found
+    at all is an error that says whether the images are blank.
     """
     from tqdm import tqdm
 
-    from ceilnav.detect.drive import detect_drive
+    from ceilnav.detect.drive import config_for_drive, describe_config, detect_drive
     from ceilnav.detect.settings import read_detector_config
 
-    config = None
+    check_images(drive, calib)
     if detector_config is not None:
         config = read_detector_config(detector_config, None if calib is None else calib.camera)
-    check_images(drive, calib)
+    else:
+        config, n = config_for_drive(drive, calib)
+        if n:  # on stdout: stderr is for the one-line errors
+            click.echo(f"detector: {describe_config(config)}, measured on {n} crosses in a "
+                       f"sample of frames (a detector settings file sets them)")
     with tqdm(total=len(drive), desc="detect", unit="frame", disable=None) as bar:
         det = detect_drive(drive, calib, config, jobs=jobs, progress=bar.update,
                            debug_dir=debug_dir)

@@ -108,8 +108,15 @@ def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, 
         from ceilnav.detect.config import DetectorConfig
         from ceilnav.detect.settings import config_to_dict, read_detector_config
 
-        cam = read_calib(calib_path).camera if calib_path else None
-        cfg = read_detector_config(config_path, cam) if config_path else DetectorConfig()
+        calib = read_calib(calib_path) if calib_path else None
+        if config_path:
+            cfg = read_detector_config(config_path, None if calib is None else calib.camera)
+        elif drive_dir:  # what a run without --config would use: sizes measured on the drive
+            from ceilnav.detect.drive import config_for_drive
+
+            cfg, _ = config_for_drive(read_drive(drive_dir), calib)
+        else:
+            cfg = DetectorConfig()
         click.echo(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), nl=False)
         return
     missing = [n for n, v in (("--drive", drive_dir), ("-o", output)) if v is None]

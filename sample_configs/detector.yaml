@@ -7,6 +7,9 @@ arm_length_m: 0.25      # tip-to-tip size of the crosses on the ceiling, metres;
 arm_width_m: 0.05       #   pixel ranges follow from the camera; without, give arm_length_px
 # arm_length_px: [24, 320]   # (min, max) tip-to-tip length in the image
 # width_ratio: [0.12, 0.35]  # (min, max) arm width / length: tile-grid crossings are far thinner
+# arm_width_px: [4, 40]      # (min, max) arm width in the image (default: length times ratio)
+# Without this file the sizes and the polarity are measured on a sample of the drive's frames;
+# `survey detect --drive DIR --print-config` prints what that measures, as a file like this one.
 threshold_offset: 30    # a pixel is marker when this many grey levels beyond its local background
 min_contrast: 35        # minimum marker-to-background step along an edge profile
 max_residual_px: 0.4    # RMS of edge points from the fitted outline

@@ -3,7 +3,9 @@
 ``detect_drive(drive, calib)`` returns the drive's detections in the documented CSV layout
 (``ceilnav.formats.Detections``: t, u, v, theta plus sigma_px and score columns). With a
 calibration the detector fits the arm edges in the undistorted ceiling plane (unbiased centres
-under lens distortion); without one it works in raw pixels.
+under lens distortion); without one it works in raw pixels. Without settings, the crosses' size
+ranges and polarity are measured on 12 of the drive's frames first (``config_for_drive``,
+``ceilnav.detect.autosize``).
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ceilnav.detect.autosize import sample_frames, sized_config
 from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.detector import detect_crosses
 from ceilnav.formats import Calibration, Detections, Drive
@@ -22,10 +25,12 @@ from ceilnav.parallel import process_map
 def detect_drive(drive: Drive, calib: Calibration | None = None,
                  config: DetectorConfig | None = None, jobs: int | None = None,
                  progress=None, debug_dir=None) -> Detections:
-    """Detections of every frame. jobs: processes (default: the machine's cores; frames go in
-    chunks of 16); progress(n) after each chunk; debug_dir: frames with detections drawn."""
+    """Detections of every frame. config: the detector's settings (default: ``config_for_drive``);
+    jobs: processes (default: the machine's cores; frames go in chunks of 16); progress(n) after
+    each chunk; debug_dir: frames with detections drawn."""
     camera = calib.camera if calib is not None else None
-    config = config or DetectorConfig()
+    if config is None:
+        config, _ = config_for_drive(drive, calib)
     n = len(drive)
     idx = list(range(n))
     size = 16
@@ -40,6 +45,19 @@ def detect_drive(drive: Drive, calib: Calibration | None = None,
                           extra={"sigma_px": np.zeros(0), "score": np.zeros(0)})
     t, uv, th, sig, score = (np.array(x) for x in zip(*rows))
     return Detections(t, uv, th, extra={"sigma_px": sig, "score": score})
+
+
+def config_for_drive(drive: Drive, calib: Calibration | None = None,
+                     base: DetectorConfig = DetectorConfig(), k: int = 12) -> tuple[DetectorConfig, int]:
+    """(settings, crosses measured): ``autosize.sized_config`` on k frames spread over the drive."""
+    camera = calib.camera if calib is not None else None
+    return sized_config((drive.load_image(i) for i in sample_frames(len(drive), k)), camera, base)
+
+
+def describe_config(config: DetectorConfig) -> str:
+    """One line: the size ranges and polarity of detector settings."""
+    (l0, l1), (r0, r1) = config.arm_length_px, config.width_ratio
+    return f"crosses {l0:.0f}-{l1:.0f} px, arm width {r0:.2f}-{r1:.2f} of the length, {config.polarity}"
 
 
 def _detect_chunk(args):

@@ -8,13 +8,17 @@
     # or, without sizes in metres, the ranges in pixels:
     # arm_length_px: [24, 320]
     # width_ratio: [0.12, 0.35]
+    # arm_width_px: [4, 40]   # (default: arm_length_px times width_ratio)
     threshold_offset: 30      # grey levels beyond the local background
     min_contrast: 35
     max_residual_px: 0.4
     min_edge_fraction: 0.6
     border_margin_px: 2
 
-Every key is optional; unknown keys are an error.
+Every key is optional; unknown keys are an error. Without a settings file the tools that run the
+detector measure the size ranges and the polarity on a sample of the drive's frames
+(``ceilnav.detect.autosize``); ``survey detect --drive DIR --print-config`` prints them as a file
+in this form.
 """
 
 from __future__ import annotations
@@ -29,7 +33,7 @@ from ceilnav.formats.validate import (check_format, check_known_keys, expect_num
 FORMAT = "ceilnav.detector-config"
 _SCALARS = ("threshold_offset", "min_contrast", "max_residual_px", "min_edge_fraction",
             "border_margin_px")
-_PAIRS = ("arm_length_px", "width_ratio")
+_PAIRS = ("arm_length_px", "width_ratio", "arm_width_px")
 KEYS = ("polarity", "arm_length_m", "arm_width_m") + _SCALARS + _PAIRS
 
 
@@ -77,5 +81,6 @@ def config_to_dict(cfg: DetectorConfig) -> dict:
         if k in names:
             out[k] = float(getattr(cfg, k))
     for k in _PAIRS:
-        out[k] = [float(x) for x in getattr(cfg, k)]
+        if getattr(cfg, k) is not None:  # arm_width_px None: length times ratio
+            out[k] = [float(x) for x in getattr(cfg, k)]
     return out
