@@ -4,10 +4,7 @@ The default ``DetectorConfig`` accepts crosses of 24 to 320 px with arms 0.12 to
 length, of either polarity. Such wide ranges cost recall and time: the top-hat's square must hold
 the widest cross allowed, so light panels narrower than it stay in the candidate mask and merge
 with the crosses near them, and the opening can be no wider than the thinnest arm allowed, so it
-leaves tile lines that the narrow ranges would erase. On rendered frames of crosses 25 to 70 px
-(``benchmarks/bench_detect.py``'s conditions) the defaults found 89 % of the crosses in 24 ms a
-frame; the ranges that a calibration and the crosses' size in metres give
-(``DetectorConfig.for_camera``) found 99.9 % in 1.2 ms.
+leaves tile lines that the narrow ranges would erase.
 
 ``sized_config`` measures those ranges instead: it runs the wide default on a few frames spread
 over the drive and keeps, from the crosses it finds there,
@@ -20,10 +17,11 @@ over the drive and keeps, from the crosses it finds there,
 - ``polarity``: "dark" or "bright" when every cross found is so (else "auto").
 
 With fewer than ``min_crosses`` (10) crosses found the base settings are returned unchanged.
-Every other setting comes from ``base``. On frames like the benchmark's (6 cameras and 30
-frames each, sized on 12 of them; 2026-12-18) the measured ranges found 99.5 % of the crosses in
-1.65 ms a frame, the defaults 92.5 % in 28 ms, ``for_camera`` 99.7 % in 2.1 ms, none of them a
-false one; ``tests/test_detect_autosize.py`` checks this on a smaller set.
+Every other setting comes from ``base``. On rendered drives like ``benchmarks/bench_detect.py``'s
+frames (6 cameras, 30 frames each, crosses 30 to 65 px, sized on 12 frames of each; 2026-12-18)
+the measured settings found 99.8 % of 928 crosses in 1.16 ms a frame, the defaults 92.5 % in
+26 ms, and ``DetectorConfig.for_camera`` with the crosses' true size 99.7 % in 2.0 ms, none of
+them a false one; ``tests/test_detect_autosize.py`` checks two such drives against truth.
 
 Example:
     >>> import numpy as np, cv2

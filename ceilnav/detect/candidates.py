@@ -31,8 +31,9 @@ after the image-wide top-hat, threshold and opening (OpenCV's, vectorised) is on
 by union-find (8-connected) and gives every blob of cross extent its box, pixel count, pixels,
 distances (the exact values of ``cv2.distanceTransform(DIST_L2, 5)``) and, for a
 lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others
-(``_detect_kernels.binary_open``, bit for bit this module's ``binary_open``; ``component_estimates`` labels the opened masks and
-estimates their parts of cross size; ``half_level_mask`` gives the half-contrast mask). The
+(``_detect_kernels.binary_open``, bit for bit this module's ``binary_open``;
+``component_estimates`` labels the opened masks and estimates their parts of cross size;
+``half_level_mask`` gives the half-contrast mask). The
 candidates are those of the Python loop with OpenCV openings it replaced, in the same order
 (tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
 top-hat of the inverted image, without inverting it. At scale > 1 the blob loop stays in Python

@@ -48,7 +48,8 @@ def detect_drive(drive: Drive, calib: Calibration | None = None,
 
 
 def config_for_drive(drive: Drive, calib: Calibration | None = None,
-                     base: DetectorConfig = DetectorConfig(), k: int = 12) -> tuple[DetectorConfig, int]:
+                     base: DetectorConfig = DetectorConfig(),
+                     k: int = 12) -> tuple[DetectorConfig, int]:
     """(settings, crosses measured): ``autosize.sized_config`` on k frames spread over the drive."""
     camera = calib.camera if calib is not None else None
     return sized_config((drive.load_image(i) for i in sample_frames(len(drive), k)), camera, base)
@@ -57,7 +58,8 @@ def config_for_drive(drive: Drive, calib: Calibration | None = None,
 def describe_config(config: DetectorConfig) -> str:
     """One line: the size ranges and polarity of detector settings."""
     (l0, l1), (r0, r1) = config.arm_length_px, config.width_ratio
-    return f"crosses {l0:.0f}-{l1:.0f} px, arm width {r0:.2f}-{r1:.2f} of the length, {config.polarity}"
+    return (f"crosses {l0:.0f}-{l1:.0f} px, arm width {r0:.2f}-{r1:.2f} of the length, "
+            f"{config.polarity}")
 
 
 def _detect_chunk(args):
