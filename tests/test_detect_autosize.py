@@ -52,3 +52,50 @@ def test_too_few_crosses_keep_the_base_settings():
     blank = np.full((480, 640), 180, np.uint8)
     base = DetectorConfig(threshold_offset=25.0)
     assert sized_config([blank] * 3, base=base) == (base, 0)
+
+
+class _Frames:
+    """The two things config_for_drive asks of a drive: its length and its frames."""
+
+    def __init__(self, images):
+        self.images = images
+
+    def __len__(self):
+        return len(self.images)
+
+    def load_image(self, i):
+        return self.images[i]
+
+
+@pytest.mark.parametrize("W", [27.0, 4.8])  # arms 0.45 and 0.08 of the length
+def test_crosses_outside_the_default_shapes_are_measured_by_the_wide_search(W):
+    """Fat and thin crosses (independent exact renders, noise 2 grey levels) that the defaults'
+    width ratios (0.12 to 0.35) do not admit: config_for_drive falls back on the wide search, and
+    the settings it measures find every cross, none false, centres within 0.05 px."""
+    from test_detect import _exact_cross_image
+
+    from ceilnav.detect.drive import config_for_drive
+
+    rng = np.random.default_rng(int(W))
+    frames, truth = [], []
+    for _ in range(12):
+        crosses = [(np.array([80.0 + 160 * i, 120.0 + 240 * j]) + rng.uniform(-3, 3, 2), 60.0, W,
+                    rng.uniform(0, np.pi / 2)) for i in range(4) for j in range(2)]
+        img = _exact_cross_image((640, 480), crosses).astype(float) + rng.normal(0, 2, (480, 640))
+        frames.append(np.clip(np.round(img), 0, 255).astype(np.uint8))
+        truth.append(np.array([c for c, *_ in crosses]))
+    assert len(detect_crosses(frames[0])) == 0  # the defaults see none of them
+    cfg, n = config_for_drive(_Frames(frames))
+    assert n == 96 and cfg.polarity == "dark"
+    for img, c in zip(frames, truth):
+        det = detect_crosses(img, cfg)
+        assert len(det) == len(c)
+        d = np.hypot(*(det.uv[:, None] - c[None]).transpose(2, 0, 1)).min(0)
+        assert np.all(d < 0.05), d
+
+
+def test_a_drive_without_crosses_keeps_the_defaults():
+    from ceilnav.detect.drive import config_for_drive
+
+    blank = [np.full((480, 640), 180, np.uint8)] * 4
+    assert config_for_drive(_Frames(blank)) == (DetectorConfig(), 0)

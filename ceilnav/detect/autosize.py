@@ -16,7 +16,8 @@ over the drive and keeps, from the crosses it finds there,
   widest arm allowed sets the top-hat's square, so it is measured, not length times ratio);
 - ``polarity``: "dark" or "bright" when every cross found is so (else "auto").
 
-With fewer than ``min_crosses`` (10) crosses found the base settings are returned unchanged.
+With fewer than ``min_crosses`` (10) crosses found the base settings are returned unchanged
+(``ceilnav.detect.drive.config_for_drive`` then tries a wider search).
 Every other setting comes from ``base``. On rendered drives like ``benchmarks/bench_detect.py``'s
 frames (6 cameras, 30 frames each, crosses 30 to 65 px, sized on 12 frames of each; 2026-12-18)
 the measured settings found 99.8 % of 928 crosses in 1.16 ms a frame, the defaults 92.5 % in
