@@ -48,6 +48,7 @@ the pair invariants in metres depend on the depth the detection is placed at.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.stats import binom, chi2

@@ -74,10 +74,11 @@ def detect_with_progress(drive, calib=None, detector_config=None, jobs=None, deb
     from ceilnav.detect.drive import config_for_drive, describe_config, detect_drive
     from ceilnav.detect.settings import read_detector_config
 
-    check_images(drive, calib)
-    if detector_config is not None:
+    config = None
+    if detector_config is not None:  # a bad settings file is said before the images are read
         config = read_detector_config(detector_config, None if calib is None else calib.camera)
-    else:
+    check_images(drive, calib)
+    if config is None:
         config, n = config_for_drive(drive, calib)
         if n:  # on stdout: stderr is for the one-line errors
             click.echo(f"detector: {describe_config(config)}, measured on {n} crosses in a "

@@ -47,23 +47,22 @@ def detect_drive(drive: Drive, calib: Calibration | None = None,
     return Detections(t, uv, th, extra={"sigma_px": sig, "score": score})
 
 
-# the search a sample falls back on when base finds no cross: thinner and fatter arms too
-WIDE_SEARCH = DetectorConfig(width_ratio=(0.06, 0.55))
+# arm width / length of the search a sample falls back on when base finds too few crosses
+WIDE_WIDTH_RATIO = (0.06, 0.55)
 
 
 def config_for_drive(drive: Drive, calib: Calibration | None = None,
                      base: DetectorConfig = DetectorConfig(),
                      k: int = 12) -> tuple[DetectorConfig, int]:
     """(settings, crosses measured): ``autosize.sized_config`` on k frames spread over the drive,
-    with base, or with ``WIDE_SEARCH`` (arms 0.06 to 0.55 of the length) where base finds too few
-    crosses; (base, 0) where neither does."""
+    with base, or with base's width ratios widened to ``WIDE_WIDTH_RATIO`` (arms 0.06 to 0.55 of
+    the length) where base finds too few crosses; (base, 0) where neither does."""
     camera = calib.camera if calib is not None else None
     images = [drive.load_image(i) for i in sample_frames(len(drive), k)]
     config, n = sized_config(images, camera, base)
     if n == 0:
-        config, n = sized_config(images, camera, base.with_(width_ratio=(
-            min(base.width_ratio[0], WIDE_SEARCH.width_ratio[0]),
-            max(base.width_ratio[1], WIDE_SEARCH.width_ratio[1]))))
+        (r0, r1), (w0, w1) = base.width_ratio, WIDE_WIDTH_RATIO
+        config, n = sized_config(images, camera, base.with_(width_ratio=(min(r0, w0), max(r1, w1))))
     return (config, n) if n else (base, 0)
 
 
