@@ -18,7 +18,7 @@ frame along a drive, after the first frame. Baselines measured in the same run:
   arm-angle inversion), the floor below which no step can go; and one plain numpy EKF update
   with the same 5 detections (np.linalg on the 3x3 blocks, einsum sums), the form the step
   replaced.
-The tracking step's per-detection loops are compiled (ceilnav._kernels, numba). ``--warm-up``
+The tracking step's per-detection loops are compiled (ceilnav.localize._kernels, numba). ``--warm-up``
 also times, in fresh processes, the import of the localizer, the construction of the first
 Localizer (numba's import and the kernels' compilation or loading from the cache) and its first
 step: once with an empty kernel cache (NUMBA_CACHE_DIR set to a new folder) and twice with it
@@ -41,12 +41,12 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from ceilnav.angles import quarter_diff, wrap_pi  # noqa: E402
+from ceilnav.model.angles import quarter_diff, wrap_pi  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
-from ceilnav.camera import Camera, CeilingRays, Mount  # noqa: E402
-from ceilnav.global_localization import GlobalLocalizer, footprint_diameter  # noqa: E402
-from ceilnav.localizer import Localizer, LocalizerConfig  # noqa: E402
+from ceilnav.model.camera import Camera, CeilingRays, Mount  # noqa: E402
+from ceilnav.localize.global_localization import GlobalLocalizer, footprint_diameter  # noqa: E402
+from ceilnav.localize.localizer import Localizer, LocalizerConfig  # noqa: E402
 from ceilnav.sim.detections import simulate_detections  # noqa: E402
 from ceilnav.sim.world import map_for_area  # noqa: E402
 
@@ -206,8 +206,8 @@ _WARM_UP_CHILD = """
 import time
 t0 = time.perf_counter()
 import numpy as np
-from ceilnav.camera import Camera, Mount
-from ceilnav.localizer import Localizer
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.localize.localizer import Localizer
 t1 = time.perf_counter()
 cam = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
              (640, 480), mount=Mount(0.1, 0.0, 0.3), h_m=2.5)

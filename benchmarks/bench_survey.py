@@ -32,11 +32,11 @@ from dataclasses import replace
 
 import numpy as np
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
-from ceilnav.camera import Camera, Mount
-from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.model.observations import planar_obs
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import lawnmower

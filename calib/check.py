@@ -1,6 +1,6 @@
 """`calib check`: judge a calibration by what the runtime localizer does with it.
 
-The drive is localized by the localizer the robot runs (ceilnav.localize_drive) with the
+The drive is localized by the localizer the robot runs (ceilnav.localize.drive) with the
 calibration and the map. Then:
 
 - **Reprojection residuals**: in every frame with a pose ('ok' or 'ambiguous'), each detection
@@ -31,12 +31,12 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 from scipy.stats import chi2
 
-from ceilnav import se2
-from ceilnav.angles import quarter_diff, wrap_pi
+from ceilnav.model import se2
+from ceilnav.model.angles import quarter_diff, wrap_pi
 from ceilnav.formats import Calibration, Detections, Drive, Map
-from ceilnav.localize_drive import localize_drive
-from ceilnav.localizer import LocalizerConfig
-from ceilnav.odometry import relative_motion
+from ceilnav.localize.drive import localize_drive
+from ceilnav.localize.localizer import LocalizerConfig
+from ceilnav.model.odometry import relative_motion
 
 
 @dataclass

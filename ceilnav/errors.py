@@ -27,7 +27,7 @@ class FormatError(CeilnavError):
         tail = f", got {got}" if got is not None else ""
         super().__init__(f"{where}expected {expected}{tail}")
 
-    def __reduce__(self):  # pickles whole across worker processes (ceilnav.parallel)
+    def __reduce__(self):  # pickles whole across worker processes (ceilnav.infra.parallel)
         return type(self), (self.path, self.key, self.expected, self.got)
 
 

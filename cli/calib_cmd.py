@@ -101,7 +101,7 @@ def _read_intrinsics(path):
     """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml)."""
     from pathlib import Path
 
-    from ceilnav.camera import Camera
+    from ceilnav.model.camera import Camera
     from ceilnav.errors import CeilnavError
 
     p = Path(path)
@@ -262,7 +262,7 @@ def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detec
     known = read_map(map_path)
     config = None
     if localizer_config:
-        from ceilnav.localizer_config import read_localizer_config
+        from ceilnav.localize.config import read_localizer_config
 
         config = read_localizer_config(localizer_config)
     det = _detections(drive, detections_path, detector_config)

@@ -21,14 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from calib.ceiling import calibrate_ceiling, write_calibration
-from calib.ceiling.simulate import simulate_bay
-from ceilnav.angles import quarter_diff, wrap_pi
+from ceilnav.sim.bay import simulate_bay
+from ceilnav.model.angles import quarter_diff, wrap_pi
 from ceilnav.formats import (Detections, Drive, Map, Poses, read_calib, write_detections,
                              write_drive, write_map, write_poses)
 from ceilnav.formats.atomic import atomic_write_bytes, check_writable
-from ceilnav.localize_drive import localize_drive
-from ceilnav.localizer import LocalizerConfig
-from ceilnav.odometry import OdometryNoise
+from ceilnav.localize.drive import localize_drive
+from ceilnav.localize.localizer import LocalizerConfig
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry

@@ -107,7 +107,7 @@ def camera_info_cmd(calib_path, output, camera_name, force):
                                                            "output"])
 def calib_from_camera_info_cmd(camera_info_path, mount, mount_z, h_m, mirrored, tilt, output,
                                force):
-    from ceilnav.camera import Mount
+    from ceilnav.model.camera import Mount
     from ceilnav.formats import write_calib
     from ceilnav.formats.atomic import check_writable
     from ceilnav.interop import camera_info_to_camera

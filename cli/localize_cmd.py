@@ -12,9 +12,9 @@ from tqdm import tqdm
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
 from ceilnav.formats.atomic import check_writable
-from ceilnav.localize_drive import localize_drive, with_detection_noise
-from ceilnav.localizer import LocalizerConfig
-from ceilnav.localizer_config import config_to_dict, read_localizer_config
+from ceilnav.localize.drive import localize_drive, with_detection_noise
+from ceilnav.localize.localizer import LocalizerConfig
+from ceilnav.localize.config import config_to_dict, read_localizer_config
 from cli.common import detect_with_progress, force_option, user_errors
 
 

@@ -95,7 +95,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
     from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
                                  write_poses)
     from ceilnav.formats.atomic import check_writable
-    from ceilnav.odometry import OdometryNoise
+    from ceilnav.model.odometry import OdometryNoise
     from survey.solve import SurveyOptions, solve_drive
     from survey.solve.report import write_report
 

@@ -28,10 +28,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.formats import (Detections, Map, write_calib, write_detections, write_drive,
                              write_map)
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import lawnmower
@@ -74,9 +74,9 @@ def make_survey(folder: Path) -> dict:
 
 
 def make_bay(folder: Path, path: str = "bay") -> dict:
-    """calib ceiling's simulated bay (calib.ceiling.simulate): drive, bay.yaml, det.csv and the
+    """calib ceiling's simulated bay (ceilnav.sim.bay): drive, bay.yaml, det.csv and the
     lens as an mrcal .cameramodel."""
-    from calib.ceiling.simulate import simulate_bay
+    from ceilnav.sim.bay import simulate_bay
 
     sim = simulate_bay(20, path=path)
     drive = folder / "drive"
@@ -651,7 +651,7 @@ def test_sigterm_to_survey_solve(data, tmp_path):
 
 # =========================================================================== the localizer
 def _loc_drive(seed, size=(6, 4)):
-    from ceilnav.localizer import LocalizerConfig
+    from ceilnav.localize.localizer import LocalizerConfig
 
     rng = np.random.default_rng(seed)
     xyt = jittered_grid(rng, 8, 7, 1.2, 0.2)
@@ -690,7 +690,7 @@ def _never_confidently_wrong(outs, truth):
 
 def _burst_run(seed, n_false):
     """Frames 60-69 with ``n_false`` false crosses each (a reflection, a tiled pattern)."""
-    from ceilnav.localizer import Localizer
+    from ceilnav.localize.localizer import Localizer
 
     rng, xyt, truth, odo, cfg = _loc_drive(seed)
     det = simulate_detections(CAM, truth, xyt, rng, sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH)
@@ -726,7 +726,7 @@ def test_localizer_heavy_burst_of_false_detections():
 def test_localizer_cross_removed_since_the_survey():
     """A cross in the map is gone from the ceiling (and a new one, not in the map, is up):
     the localizer stays right and confident under it."""
-    from ceilnav.localizer import Localizer
+    from ceilnav.localize.localizer import Localizer
 
     rng, xyt, truth, odo, cfg = _loc_drive(22)
     # the map cross the drive sees most: removed from the ceiling
@@ -744,7 +744,7 @@ def test_localizer_cross_removed_since_the_survey():
 def test_localizer_odometry_stops_and_comes_back():
     """The odometry stream stops (None) for 4 s while the robot drives on, under the crosses:
     the localizer tracks on the crosses alone, never confidently wrong, and goes on after."""
-    from ceilnav.localizer import Localizer
+    from ceilnav.localize.localizer import Localizer
 
     rng, xyt, truth, odo, cfg = _loc_drive(23)
     det = simulate_detections(CAM, truth, xyt, rng, sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH)
@@ -759,7 +759,7 @@ def test_localizer_odometry_stops_and_comes_back():
 def test_localizer_frozen_odometry():
     """The odometry freezes at one reading (a hung driver) for 4 s while the robot drives on:
     the crosses contradict it; never a confident wrong pose, and ok again after."""
-    from ceilnav.localizer import Localizer
+    from ceilnav.localize.localizer import Localizer
 
     rng, xyt, truth, odo, cfg = _loc_drive(24)
     det = simulate_detections(CAM, truth, xyt, rng, sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH)
@@ -774,7 +774,7 @@ def test_localizer_frozen_odometry():
 def _blind_run(seed, with_odometry):
     """Frames 60-119 (6 s, 3 m of driving) without a single detection, with or without
     odometry."""
-    from ceilnav.localizer import Localizer
+    from ceilnav.localize.localizer import Localizer
 
     rng, xyt, truth, odo, cfg = _loc_drive(seed)
     det = simulate_detections(CAM, truth, xyt, rng, sigma_px=SIGMA_PX, sigma_theta=SIGMA_TH)

@@ -18,10 +18,10 @@ from click.testing import CliRunner
 
 from calib.ceiling import calibrate_ceiling, write_calibration
 from calib.ceiling.output import to_calibration
-from calib.ceiling.simulate import SIGMA_PX, errors, simulate_bay
+from ceilnav.sim.bay import SIGMA_PX, errors, simulate_bay
 from calib.check import check_calibration
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Mount
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Mount
 from ceilnav.formats import read_calib, write_detections, write_drive, write_map
 from ceilnav.formats.atomic import atomic_write_bytes
 from cli.calib_cmd import main as calib_main

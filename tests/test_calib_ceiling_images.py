@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 from ceilnav.formats import read_calib
 from ceilnav.sim.scenarios import build_scenario, write_scenario
 from cli.calib_cmd import main as calib_main

@@ -22,7 +22,7 @@ from calib.intrinsics import (board_object_points, calibrate_intrinsics, detect_
                               detect_images, fit_intrinsics, parse_board, write_cameramodel,
                               write_report)
 from calib.intrinsics.board import board_grid_shape, grid_observations
-from ceilnav.camera import Camera
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError, OutputExistsError
 from ceilnav.sim.board import SimBoard, render_board_set
 from cli.calib_cmd import main as calib_main

@@ -8,7 +8,7 @@ import yaml
 from click.testing import CliRunner
 
 from ceilnav.detect.settings import read_detector_config
-from ceilnav.localizer_config import read_localizer_config
+from ceilnav.localize.config import read_localizer_config
 from ceilnav.sim.scenarios import scenario_camera
 from cli.calib_cmd import main as calib_main
 from cli.export_cmd import main as export_main

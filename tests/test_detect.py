@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import pytest
 
-from ceilnav.angles import quarter_diff
-from ceilnav.camera import Camera, Mount, symmetric_arm_angle
+from ceilnav.model.angles import quarter_diff
+from ceilnav.model.camera import Camera, Mount, symmetric_arm_angle
 from ceilnav.detect import DetectorConfig, Detections, detect_crosses
 from ceilnav.sim.frames import match, random_camera, random_frame
 from ceilnav.sim.scene import CeilingScene
@@ -297,9 +297,9 @@ def test_centres_are_unbiased_on_an_independent_render(L, W):
 
 
 # ---------------------------------------------------------------- compiled kernels vs numpy
-# The numpy forms below are the specifications of ceilnav._detect_kernels (the array code the
+# The numpy forms below are the specifications of ceilnav.detect._kernels (the array code the
 # kernels replaced); the kernels must agree to 1e-9 px on candidates of rendered frames.
-from ceilnav import _detect_kernels as _dk  # noqa: E402
+from ceilnav.detect import _kernels as _dk  # noqa: E402
 from ceilnav.detect import candidates as _cand  # noqa: E402
 from ceilnav.detect.fitspace import LUT_STEP, FitSpace  # noqa: E402
 

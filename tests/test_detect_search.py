@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
-from ceilnav import _detect_kernels as _dk
+from ceilnav.detect import _kernels as _dk
 from ceilnav.detect import DetectorConfig
 from ceilnav.detect import candidates as _cand
 from ceilnav.sim.frames import random_camera, random_frame

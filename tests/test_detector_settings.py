@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.detect.settings import config_to_dict, read_detector_config
 from ceilnav.errors import FormatError
 

@@ -15,14 +15,14 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from ceilnav.angles import QUARTER, wrap_pi
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.angles import QUARTER, wrap_pi
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.errors import CeilnavError, FormatError, OutputExistsError
 from ceilnav.formats import (Calibration, Detections, Map, Poses, atomic_write_bytes,
                              atomic_write_text, read_calib, read_detections, read_drive, read_map,
                              read_poses, write_calib, write_detections, write_drive, write_map,
                              write_poses)
-from ceilnav.seed import image_from_world
+from ceilnav.model.seed import image_from_world
 
 FUZZ_EXAMPLES = 2000  # per fuzz test (issue #6: several thousand per reader); raise for a soak
 

@@ -1,8 +1,8 @@
 """The survey front end's compiled kernels (survey.solve._frontend_kernels) against numpy forms.
 
 Each kernel is a compiled copy of planar algebra that is written once elsewhere: the EKF
-prediction (ceilnav.odometry.predict), the planar cross residual and its pose Jacobian
-(ceilnav.factors.cross_residual), the gate's innovation ``nu^T S^-1 nu`` with
+prediction (ceilnav.model.odometry.predict), the planar cross residual and its pose Jacobian
+(ceilnav.model.factors.cross_residual), the gate's innovation ``nu^T S^-1 nu`` with
 ``S = J P J^T + R``, the Gauss-Newton pose update and the robust update (their numpy forms, as
 the front end had them, are written out here), and the loop closure's pair test, which must never
 say "no candidate" where ``GlobalLocalizer._pair_candidates`` finds one. Then the front end as a
@@ -13,14 +13,14 @@ import numpy as np
 import pytest
 from scipy.stats import chi2
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff
-from ceilnav.camera import Camera, Mount
-from ceilnav.factors import cross_residual
-from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.model.factors import cross_residual
+from ceilnav.localize.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
-from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise, predict
+from ceilnav.model.observations import planar_obs
+from ceilnav.model.odometry import OdometryNoise, predict
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.world import jittered_grid
 from survey.solve import _frontend_kernels as fk

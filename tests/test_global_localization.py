@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera, CeilingRays, Mount
-from ceilnav.global_localization import GlobalLocalizer
-from ceilnav.pair_index import PairIndex
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Camera, CeilingRays, Mount
+from ceilnav.localize.global_localization import GlobalLocalizer
+from ceilnav.localize.pair_index import PairIndex
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.world import jittered_grid, map_for_area
 

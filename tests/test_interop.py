@@ -13,8 +13,8 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.errors import CeilnavError, FormatError
 from ceilnav.formats import Map, Poses, read_calib, read_map, write_calib, write_map, write_poses
 from ceilnav.interop import (calib_to_camera_info, camera_info_text, camera_info_to_camera,

@@ -4,7 +4,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from ceilnav.camera import Camera
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.interop.colmap import colmap_camera, survey_to_colmap
 from ceilnav.sim.frames import random_camera

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 from ceilnav.formats import read_poses
 from ceilnav.sim.scenarios import build_scenario, write_scenario
 from cli.localize_cmd import main as localize_main

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera, Mount
-from ceilnav.localizer import Localizer, LocalizerConfig
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.localize.localizer import Localizer, LocalizerConfig
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry

@@ -1,9 +1,9 @@
 """The localizer's per-frame shortcuts against the general forms they replace.
 
 The tracking step caches candidate crosses per hypothesis, computes the frame's observations once
-and runs the per-detection 3x3 algebra as compiled kernels (ceilnav._kernels). Here each is
-checked against the plain form: the k-d tree, ceilnav.observations.planar_obs,
-ceilnav.factors.cross_residual with the innovation in numpy, and a stacked numpy EKF update
+and runs the per-detection 3x3 algebra as compiled kernels (ceilnav.localize._kernels). Here each is
+checked against the plain form: the k-d tree, ceilnav.model.observations.planar_obs,
+ceilnav.model.factors.cross_residual with the innovation in numpy, and a stacked numpy EKF update
 (iterations and the innovation likelihood included), with and without map covariances, on maps
 with one and two ceiling heights, with no, one and many detections and several hypotheses.
 (The arm-angle kernel is checked in tests/test_model.py.)
@@ -12,12 +12,12 @@ with one and two ceiling heights, with no, one and many detections and several h
 import numpy as np
 import pytest
 
-from ceilnav import _kernels
-from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.camera import Camera, Mount
-from ceilnav.factors import cross_residual
-from ceilnav.localizer import Localizer, LocalizerConfig, Track
-from ceilnav.observations import planar_obs
+from ceilnav.localize import _kernels
+from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.model.factors import cross_residual
+from ceilnav.localize.localizer import Localizer, LocalizerConfig, Track
+from ceilnav.model.observations import planar_obs
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.world import jittered_grid
 

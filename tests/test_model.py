@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from ceilnav import seed
-from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.camera import Camera, Mount
+from ceilnav.model import seed
+from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera, Mount
 
 finite = dict(allow_nan=False, allow_infinity=False)
 coord = st.floats(-50, 50, **finite)
@@ -214,10 +214,10 @@ def test_the_worked_example_of_docs_conventions(mirrored, v, theta_deg):
 @pytest.mark.parametrize("tilt", [(0.0, 0.0), (0.03, -0.02)])
 def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
     """A handful of detections (a tracking frame) has its arm angles solved by a compiled loop
-    (ceilnav._kernels.arm_angles), larger batches with arrays (camera._arm_angle_arrays): same
+    (ceilnav.localize._kernels.arm_angles), larger batches with arrays (camera._arm_angle_arrays): same
     rays, and re-projected through the model the same pixels to 1e-9 px and image angles to 1e-12 rad
     (distortion, tilt, mirroring, the projection gradients in da/dq)."""
-    from ceilnav import camera as camera_module
+    from ceilnav.model import camera as camera_module
 
     rng = np.random.default_rng(21)
     cam = _real_camera(mirrored, tilt)
@@ -244,7 +244,7 @@ def test_small_batches_unproject_as_the_array_form_does(mirrored, tilt):
     # and both invert the image angle (two Newton steps: 1e-9 rad in the corners of this lens)
     assert np.abs(quarter_diff(th_s, th)).max() < 1e-7
     # the two forms directly, on random non-conformal maps: none, one, many rows, 1 to 3 steps
-    from ceilnav._kernels import arm_angles
+    from ceilnav.localize._kernels import arm_angles
 
     for n_rows in (0, 1, 40):
         A = rng.normal(size=(n_rows, 2, 2)) * 0.1 + np.eye(2)

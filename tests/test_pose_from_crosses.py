@@ -4,10 +4,10 @@ import numpy as np
 from hypothesis import given, settings, strategies as st
 from scipy.stats import chi2
 
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
-from ceilnav.camera import Camera, Mount
-from ceilnav.observations import planar_obs
-from ceilnav.pose_from_crosses import pose_from_two_crosses, poses_from_one_cross, refine_pose
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.model.observations import planar_obs
+from ceilnav.localize.pose_from_crosses import pose_from_two_crosses, poses_from_one_cross, refine_pose
 
 CAM = Camera("LENSMODEL_OPENCV5", [610.0, 608.0, 322.0, 241.0, -0.25, 0.07, 0.0004, -0.0002, 0.0],
              (640, 480), mount=Mount(0.15, -0.04, 0.6), tilt=(0.004, -0.006), h_m=2.6)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.detect import DetectorConfig, detect_crosses
 from ceilnav.sim.render import convex_coverage, frame_truth, render_frame
 from ceilnav.sim.scene import CeilingRegion, CeilingScene

@@ -4,7 +4,7 @@ Detection-level simulation (ceilnav.sim.detections, through Camera.project at ev
 depth) of the `multi-height` scenario: a bulkhead 30 cm below and a recess 25 cm above the
 reference ceiling. Calibration: the simulator's true camera (seeds 0-2), and (seeds 1, 3) the one
 `calib ceiling` finds (calibrate_ceiling, lens intrinsics given, as cli/demo.py) on a simulated
-calibration bay (calib.ceiling.simulate.simulate_bay with the scenario's true camera) whose 16
+calibration bay (ceilnav.sim.bay.simulate_bay with the scenario's true camera) whose 16
 crosses are at the building's reference ceiling, z = 2.8 m, so that it estimates mount.z and h_m;
 the detections are always simulated through the true camera. The map is in the first pose's
 frame; its shape is compared after a rigid alignment, as in tests/test_survey_solve.py. Heights
@@ -26,8 +26,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from calib.ceiling import calibrate_ceiling
-from calib.ceiling.simulate import simulate_bay
-from ceilnav.angles import quarter_diff
+from ceilnav.sim.bay import simulate_bay
+from ceilnav.model.angles import quarter_diff
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.scenarios import build_scenario
 from survey.solve import SurveyOptions, solve_survey

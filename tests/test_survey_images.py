@@ -10,7 +10,7 @@ import pytest
 from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import quarter_diff
+from ceilnav.model.angles import quarter_diff
 from ceilnav.formats import Map, read_map, write_map
 from ceilnav.sim.scenarios import build_scenario, write_scenario
 from cli.survey_cmd import main as survey_main

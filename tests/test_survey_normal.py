@@ -9,8 +9,8 @@ import pytest
 import scipy.sparse as sp
 from scipy.sparse.linalg import spsolve
 
-from ceilnav.camera import Camera, Mount
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.camera import Camera, Mount
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import lawnmower

@@ -11,11 +11,11 @@ import pytest
 from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import quarter_diff
-from ceilnav.calib_params import camera_from_params, params_from_camera
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.angles import quarter_diff
+from ceilnav.model.calib_params import camera_from_params, params_from_camera
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.formats import Detections, Map, read_calib, write_calib, write_detections, write_map
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import DriveBuilder

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.formats import (Detections, Map, Poses, write_calib, write_detections, write_drive,
                              write_map, write_poses)
-from ceilnav.odometry import OdometryNoise
-from ceilnav.report_html import HtmlReport
+from ceilnav.model.odometry import OdometryNoise
+from ceilnav.infra.report_html import HtmlReport
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import lawnmower

@@ -13,12 +13,12 @@ import scipy.sparse as sp
 from click.testing import CliRunner
 from scipy.spatial import cKDTree
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff
-from ceilnav.camera import Camera, Mount
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.formats import (Detections, Map, read_map, read_poses, write_calib, write_detections,
                              write_map)
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import SimulatedDetections, simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import DriveBuilder, lawnmower

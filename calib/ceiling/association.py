@@ -22,11 +22,11 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav import se2
-from ceilnav.angles import quarter_diff, wrap_pi, wrap_quarter
-from ceilnav.camera import Camera
-from ceilnav.global_localization import GlobalLocalizer
-from ceilnav.odometry import relative_motion
+from ceilnav.model import se2
+from ceilnav.model.angles import quarter_diff, wrap_pi, wrap_quarter
+from ceilnav.model.camera import Camera
+from ceilnav.localize.global_localization import GlobalLocalizer
+from ceilnav.model.odometry import relative_motion
 
 
 def bootstrap_depth(cam1: Camera, uv, theta, groups, map_xyt, angle_tol=np.radians(1.5),

@@ -31,10 +31,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ceilnav.camera import Camera
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Detections, Drive, Map
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.odometry import OdometryNoise
 
 from calib.ceiling.association import (associate_by_projection, bootstrap_heights, global_fixes,
                                        initial_poses, mount_theta_from_fixes)

@@ -9,7 +9,7 @@ parameters, so the calibration's marginal information is the Schur complement
 computed with a banded Cholesky factor of the block-tridiagonal ``H_pp`` (``schur_information``,
 calib's own block solver). The rest -- marginal sigmas, the greedy fixing of what is not
 determined, the explanations -- is shared with `survey solve --refine-calib` and lives in
-ceilnav.observability (re-exported here).
+ceilnav.estimation.observability (re-exported here).
 
 Example:
     S = schur_information(sol.J, n_frames)
@@ -19,7 +19,7 @@ Example:
 
 from __future__ import annotations
 
-from ceilnav.observability import EXPLAIN, _normalized_cov, marginal_covariance, undetermined
+from ceilnav.estimation.observability import EXPLAIN, _normalized_cov, marginal_covariance, undetermined
 
 __all__ = ["schur_information", "marginal_covariance", "undetermined", "EXPLAIN",
            "_normalized_cov"]

@@ -7,7 +7,7 @@
 - ``residuals.png``: pixel residuals (projected - detected) over the image as vectors, their
   scatter, and histograms of u, v and the angle residual.
 - ``trajectory.png``: the estimated robot path over the known crosses.
-- ``report.html``: all of the above on one self-contained page (ceilnav.report_html).
+- ``report.html``: all of the above on one self-contained page (ceilnav.infra.report_html).
 
 Every file is written atomically and an existing one is only replaced with ``force``.
 
@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text
-from ceilnav.report_html import HtmlReport, check_report_folder
+from ceilnav.infra.report_html import HtmlReport, check_report_folder
 
 from calib.ceiling.calibrate import CeilingCalibration
 

@@ -7,7 +7,7 @@ Residuals, each whitened by its noise:
   ``[(q(T_i, m_j; camera) - q_obs) / sigma_px,  quarter_diff(theta_i(T_i, m_j), theta_obs) /
   sigma_theta]`` (3,). Pixel gradients with respect to the pose are ``Camera.project``'s
   analytic ones; the angle's and the calibration parameters' are central finite differences.
-- every odometry increment between frames i and i+1 (the noise model of ceilnav.odometry):
+- every odometry increment between frames i and i+1 (the noise model of ceilnav.model.odometry):
   ``L_i [R(theta_i)^T (t_{i+1} - t_i) - s d_xy,  wrap(theta_{i+1} - theta_i - d_theta)]`` (3,)
   with ``L_i^T L_i = Q_i^-1`` and ``s`` the odometry scale.
 
@@ -30,9 +30,9 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse as sp
 
-from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.camera import Camera
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera
+from ceilnav.model.odometry import OdometryNoise
 
 from calib.ceiling.params import CAMERA_NAMES, camera_from_params, step_of, wrap_mount_theta
 
@@ -62,7 +62,7 @@ class Problem:
 
 def odometry_factors(odo_poses, noise: OdometryNoise = OdometryNoise()):
     """Increments (N-1, 3) between consecutive odometry poses (N, 3) and their sqrt-information."""
-    from ceilnav.odometry import relative_motion
+    from ceilnav.model.odometry import relative_motion
 
     d = np.array([relative_motion(a, b) for a, b in zip(odo_poses[:-1], odo_poses[1:])])
     d = d.reshape(-1, 3)

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from calib.intrinsics.board import BoardSpec
 from ceilnav.errors import CeilnavError
-from ceilnav.parallel import process_map
+from ceilnav.infra.parallel import process_map
 
 MIN_CHARUCO_CORNERS = 8  # a partial charuco view needs this many corners to be used
 

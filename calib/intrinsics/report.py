@@ -6,7 +6,7 @@
   the image, outliers in red, and a histogram of the residual coordinates.
 - ``uncertainty.png``: mrcal's projection uncertainty over the image at the chosen distance.
 - ``report.html``: the summary, tables and plots on one self-contained page
-  (ceilnav.report_html).
+  (ceilnav.infra.report_html).
 
 Example:
     >>> # print(summary_text(result)); write_report(result, "report/", force=True)
@@ -22,7 +22,7 @@ import numpy as np
 
 from calib.intrinsics.fit import IntrinsicsResult
 from calib.intrinsics.output import write_atomic
-from ceilnav.report_html import HtmlReport, check_report_folder
+from ceilnav.infra.report_html import HtmlReport, check_report_folder
 
 REPORT_FILES = ("report.json", "residuals.png", "uncertainty.png", "report.html")
 

@@ -25,7 +25,7 @@ circular mean of 4 phi over its pixels
 (weights r^2; a cross's second moments are isotropic and tell nothing). The width and length come
 from the area ``A = 2 L W - W^2`` and the extent along the arms. Refinement (refine.py) does the rest.
 
-The blob work is compiled (``ceilnav._detect_kernels``). At full resolution (scale 1) everything
+The blob work is compiled (``ceilnav.detect._kernels``). At full resolution (scale 1) everything
 after the image-wide top-hat, threshold and opening (OpenCV's, vectorised) is one call,
 ``candidate_search``: ``mask_blobs`` scans the mask for runs (8 zero bytes at a time), labels them
 by union-find (8-connected) and gives every blob of cross extent its box, pixel count, pixels,
@@ -59,7 +59,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ceilnav import _detect_kernels as _k
+from ceilnav.detect import _kernels as _k
 from ceilnav.detect.config import DetectorConfig, per_config
 
 

@@ -9,7 +9,7 @@ Example:
     >>> cfg = DetectorConfig(arm_length_px=(40.0, 80.0))
     >>> cfg.width_px
     (4.8, 28.0)
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> cam = Camera.pinhole(500.0, 319.5, 239.5, (640, 480), h_m=2.5)
     >>> c = DetectorConfig.for_camera(cam, 0.20, 0.04)
     >>> [round(x, 1) for x in c.arm_length_px], [round(x, 3) for x in c.width_ratio]

@@ -6,7 +6,7 @@ undistorted ceiling space when a camera is given -> checks -> duplicate suppress
 
 Example:
     >>> import numpy as np
-    >>> from ceilnav.camera import Camera, Mount
+    >>> from ceilnav.model.camera import Camera, Mount
     >>> from ceilnav.sim.scene import CeilingScene
     >>> from ceilnav.sim.render import render_frame
     >>> cam = Camera.pinhole(500.0, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ceilnav import _detect_kernels as _k
+from ceilnav.detect import _kernels as _k
 from ceilnav.detect.candidates import find_candidates
 from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.fitspace import FitSpace
@@ -63,7 +63,7 @@ def detect_crosses(image: np.ndarray, config: DetectorConfig = DetectorConfig(),
                    camera=None) -> Detections:
     """Cross markers in a grey uint8 image (h, w).
 
-    With a camera (ceilnav.camera.Camera) the outline is fitted in undistorted ceiling space and
+    With a camera (ceilnav.model.camera.Camera) the outline is fitted in undistorted ceiling space and
     the centre is the exact image of the cross centre; without one the fit is in raw pixels and
     is biased by lens distortion (a few tenths of a pixel at the edges of a typical lens).
     """

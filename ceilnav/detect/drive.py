@@ -19,7 +19,7 @@ from ceilnav.detect.config import DetectorConfig
 from ceilnav.detect.detector import detect_crosses
 from ceilnav.formats import Calibration, Detections, Drive
 from ceilnav.formats.atomic import atomic_write_bytes
-from ceilnav.parallel import process_map
+from ceilnav.infra.parallel import process_map
 
 
 def detect_drive(drive: Drive, calib: Calibration | None = None,

@@ -12,7 +12,7 @@ Without a camera the fit space is the raw image (lens distortion then biases the
 
 Example:
     >>> import numpy as np
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> cam = Camera("LENSMODEL_OPENCV4", np.array([500, 500, 320, 240, -0.2, 0.05, 0, 0]), (640, 480))
     >>> fs = FitSpace(cam)
     >>> q = np.array([[600.0, 50.0]])
@@ -25,7 +25,7 @@ from __future__ import annotations
 import mrcal
 import numpy as np
 
-from ceilnav import _detect_kernels as _k
+from ceilnav.detect import _kernels as _k
 
 
 _LUT_CACHE: dict = {}
@@ -38,7 +38,7 @@ class FitSpace:
     """Maps between raw pixels and the fit space (identity without a camera).
 
     Raw -> fit uses a table of exact mrcal unprojections every LUT_STEP pixels (built once per
-    lens, cached) with bilinear interpolation (``ceilnav._detect_kernels.table_bilinear``); the lens mapping is smooth enough that this is
+    lens, cached) with bilinear interpolation (``ceilnav.detect._kernels.table_bilinear``); the lens mapping is smooth enough that this is
     exact to well under a thousandth of a pixel. Fit -> raw is mrcal.project (closed form).
     ``table`` and ``table_step`` are what the compiled refinement passes interpolate; without a
     camera the table is one cell of the identity, extrapolated linearly (bilinear reproduces it

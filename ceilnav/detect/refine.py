@@ -31,7 +31,7 @@ latest estimate; a candidate is final once a pass moved it by less than CONVERGE
 checks after the second pass, or is at least MORE_PASSES_BELOW_PX long after the second pass, or
 after ``config.iterations`` passes. After the first pass, estimates within half an arm width of a
 better-scored one (several candidates of one split blob) are dropped. A pass is three compiled
-calls (``ceilnav._detect_kernels``, numba): ``pass_fit`` (profile sampling and edge search, the
+calls (``ceilnav.detect._kernels``, numba): ``pass_fit`` (profile sampling and edge search, the
 raw -> fit table, bar fits, centre) and ``pass_finish`` (angle, scales, tips, checks), around
 fitspace.py's exact fit -> raw mapping (mrcal.project) of the centre and of the points 0.5 fit
 units either side of it along each arm, then ``pass_update`` (which candidates are final, and what
@@ -56,7 +56,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ceilnav import _detect_kernels as _k
+from ceilnav.detect import _kernels as _k
 from ceilnav.detect.candidates import Candidates
 from ceilnav.detect.config import DetectorConfig, per_config
 from ceilnav.detect.fitspace import FitSpace

@@ -30,7 +30,7 @@ with the focal length to 1e-6 relative, as must ``f_px`` with the mean of fx and
 
 Example:
     >>> import tempfile, pathlib
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> p = pathlib.Path(tempfile.mkdtemp()) / "calib.yaml"
     >>> write_calib(p, Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.5))
     >>> c = read_calib(p)
@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.errors import FormatError
 from ceilnav.formats.atomic import atomic_write_text, check_writable
 from ceilnav.formats.validate import (MISSING, check_format, describe, expect_bool, expect_int,

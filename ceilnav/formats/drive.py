@@ -36,7 +36,7 @@ from pathlib import Path, PurePosixPath, PureWindowsPath
 
 import numpy as np
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 from ceilnav.errors import CeilnavError, FormatError
 from ceilnav.formats.atomic import atomic_write_text, check_writable
 from ceilnav.formats.csvtable import check_increasing, format_csv, read_csv

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import yaml
 
-from ceilnav.angles import QUARTER, wrap_quarter
+from ceilnav.model.angles import QUARTER, wrap_quarter
 from ceilnav.errors import FormatError
 from ceilnav.formats.atomic import atomic_write_text
 from ceilnav.formats.validate import (MISSING, check_covariance, check_format, describe,

@@ -24,7 +24,7 @@ Two conventions differ from ours and are converted here:
 
 Example:
     >>> import numpy as np
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> colmap_camera(Camera.pinhole(500, 319.5, 239.5, (640, 480), h_m=2.5)).params.tolist()
     [500.0, 500.0, 320.0, 240.0]
 """
@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from ceilnav.camera import Camera
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError, OutputExistsError
-from ceilnav.map_matching import match_projected
+from ceilnav.localize.map_matching import match_projected
 
 _FLIP_V = np.diag([1.0, -1.0, 1.0])
 

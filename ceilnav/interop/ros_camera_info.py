@@ -26,7 +26,7 @@ reading, the lens is the smallest of PINHOLE, OPENCV4, OPENCV5, OPENCV8 whose dr
 coefficients are all exactly zero: the same projection, bit for bit, with fewer parameters.
 
 Example:
-    >>> from ceilnav.camera import Camera, Mount
+    >>> from ceilnav.model.camera import Camera, Mount
     >>> cam = Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.5)
     >>> doc = calib_to_camera_info(cam)
     >>> doc["distortion_model"], doc["projection_matrix"]["data"][:4]
@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.errors import CeilnavError, FormatError
 from ceilnav.formats.atomic import atomic_write_text
 from ceilnav.formats.calib import LENS_BY_NDIST, NDIST_BY_LENS, Calibration
@@ -257,6 +257,6 @@ def camera_info_to_camera(path_or_text, *, mount: Mount, h_m: float, mirrored: b
     if not (np.isfinite(h_m) and h_m > 0):
         raise CeilnavError(f"h_m: expected a positive number of metres, got {h_m!r}")
     if not isinstance(mount, Mount):
-        raise TypeError(f"mount must be a ceilnav.camera.Mount, got {type(mount).__name__}")
+        raise TypeError(f"mount must be a ceilnav.model.camera.Mount, got {type(mount).__name__}")
     return Camera(info.lensmodel, info.intrinsics, info.image_size, mirrored=bool(mirrored),
                   mount=mount, tilt=(float(tilt[0]), float(tilt[1])), h_m=h_m)

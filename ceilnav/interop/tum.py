@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 from ceilnav.errors import FormatError
 from ceilnav.formats.atomic import atomic_write_text
 from ceilnav.formats.csvtable import CsvTable, check_increasing, format_float

@@ -1,1 +1,2 @@
-"""Simulator: ceiling scenes, rendered camera frames, trajectories, odometry and detections."""
+"""Simulator: ceiling scenes, rendered camera frames, trajectories, odometry, detections, and
+calibration bays (``bay``)."""

@@ -18,7 +18,7 @@ Boards (same conventions as ``calib.intrinsics.board``, written here independent
 
 Example:
     >>> import numpy as np
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> cam = Camera.pinhole(f=300.0, cx=79.5, cy=59.5, image_size=(160, 120))
     >>> board = SimBoard("chessboard", 5, 4, 0.02)
     >>> img = render_board(cam, board, np.eye(3), np.array([-0.04, -0.03, 0.5]), rng=0)
@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import mrcal
 import numpy as np
 
-from ceilnav.camera import Camera, rot_x, rot_y, rot_z
+from ceilnav.model.camera import Camera, rot_x, rot_y, rot_z
 
 BLACK, WHITE, BACKGROUND = 0.08, 0.92, 0.35  # reflectances (x 255 grey levels)
 

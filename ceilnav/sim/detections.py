@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ceilnav.angles import QUARTER, wrap_quarter
-from ceilnav.camera import Camera
+from ceilnav.model.angles import QUARTER, wrap_quarter
+from ceilnav.model.camera import Camera
 
 
 @dataclass

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ceilnav.angles import quarter_diff
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.angles import quarter_diff
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.sim.render import camera_height, frame_truth, render_frame
 from ceilnav.sim.scene import CeilingRegion, CeilingScene
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav import se2
+from ceilnav.model import se2
 
 
 def kidnap(true_poses, at: int, to) -> np.ndarray:

@@ -16,8 +16,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav import se2
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model import se2
+from ceilnav.model.odometry import OdometryNoise
 
 
 def simulate_odometry(true_poses, rng, noise: OdometryNoise = OdometryNoise(),

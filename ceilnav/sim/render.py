@@ -24,7 +24,7 @@ so every world polygon maps to a polygon. The frame is built in three steps:
 
 Example:
     >>> import numpy as np
-    >>> from ceilnav.camera import Camera, Mount
+    >>> from ceilnav.model.camera import Camera, Mount
     >>> from ceilnav.sim.scene import CeilingScene
     >>> cam = Camera.pinhole(500.0, 319.5, 239.5, (640, 480), mount=Mount(z=0.3), h_m=2.5)
     >>> scene = CeilingScene(np.array([[0.5, 0.2, 0.3]]), z=2.8)
@@ -44,7 +44,7 @@ import cv2
 import mrcal
 import numpy as np
 
-from ceilnav.camera import Camera
+from ceilnav.model.camera import Camera
 from ceilnav.sim.scene import CeilingScene, light_corners
 
 SHIFT = 6  # fixed-point bits for cv2.fillPoly

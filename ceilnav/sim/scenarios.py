@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.errors import CeilnavError
-from ceilnav.odometry import OdometryNoise
-from ceilnav.parallel import process_map
+from ceilnav.model.odometry import OdometryNoise
+from ceilnav.infra.parallel import process_map
 from ceilnav.sim.kidnap import kidnap
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.scene import CeilingRegion, CeilingScene

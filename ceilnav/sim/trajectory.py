@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 
 
 class DriveBuilder:

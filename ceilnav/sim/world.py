@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import QUARTER
+from ceilnav.model.angles import QUARTER
 
 
 def jittered_grid(rng, nx: int, ny: int, spacing: float, jitter: float = 0.2,

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ceilnav.camera import Camera, Mount  # noqa: E402
+from ceilnav.model.camera import Camera, Mount  # noqa: E402
 
 POSE = np.array([2.0, 1.0, np.pi / 2])
 MARK = np.array([1.5, 1.2, np.radians(10)])

@@ -1,9 +1,9 @@
 """``survey report``: check a map against a drive with the runtime localizer; one HTML page.
 
 Steps: (1) detections (given, or the detector over the drive); (2) every frame relocalized with
-``ceilnav.localize_drive`` (the localizer the robot runs); (3) each 'ok' frame's detections
+``ceilnav.localize.drive`` (the localizer the robot runs); (3) each 'ok' frame's detections
 matched to the map crosses projected through the localizer's pose (survey.report.residuals);
-(4) flags (survey.report.flags); (5) plots and the page (ceilnav.report_html). With true poses
+(4) flags (survey.report.flags); (5) plots and the page (ceilnav.infra.report_html). With true poses
 (a simulated drive) the localizer's errors are summarised too (survey.report.relocalization).
 
     OUTDIR/report.html          self-contained: header, tables, the plots embedded
@@ -26,9 +26,9 @@ import numpy as np
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Calibration, Detections, Drive, Map, Poses
-from ceilnav.localize_drive import DriveLocalization, localize_drive
-from ceilnav.localizer import LocalizerConfig
-from ceilnav.report_html import HtmlReport, check_report_folder
+from ceilnav.localize.drive import DriveLocalization, localize_drive
+from ceilnav.localize.localizer import LocalizerConfig
+from ceilnav.infra.report_html import HtmlReport, check_report_folder
 
 from survey.report.flags import FlagRules, flag_landmarks, high_rms_threshold, map_flags_of
 from survey.report.plots import (plot_map, plot_observations, plot_relocalization,

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.report_html import figure_png
+from ceilnav.infra.report_html import figure_png
 
 FLAG_COLOUR = "tab:red"
 

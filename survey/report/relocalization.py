@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ceilnav.angles import wrap_pi
+from ceilnav.model.angles import wrap_pi
 from ceilnav.formats import Poses
 
 TRUTH_TIME_TOL = 1e-4  # s: a truth pose belongs to a frame within this

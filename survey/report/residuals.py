@@ -28,9 +28,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import quarter_diff
-from ceilnav.map_matching import match_projected
-from ceilnav.camera import Camera
+from ceilnav.model.angles import quarter_diff
+from ceilnav.localize.map_matching import match_projected
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Map
 

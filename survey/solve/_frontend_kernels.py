@@ -3,7 +3,7 @@
 survey.solve.frontend describes the method; this module runs its sequential part -- prediction,
 gating, the robust pose update and the incremental map's bookkeeping -- as loops over floats,
 frame after frame, and returns to Python only on the frames where a loop-closure attempt needs
-``ceilnav.global_localization.GlobalLocalizer``. A frame of the survey has a handful of
+``ceilnav.localize.global_localization.GlobalLocalizer``. A frame of the survey has a handful of
 detections, so written as numpy calls its 3x3 algebra cost far more in call overhead than in
 arithmetic (4.9 s of association at 10,000 frames, most of it overhead).
 
@@ -13,8 +13,8 @@ that is its specification (tests/test_frontend_fast.py checks them against it to
 =========================  ===========================================================
 kernel                      specification
 =========================  ===========================================================
-``predict``                 ``ceilnav.odometry.predict`` (EKF prediction)
-``cross_factor``            ``ceilnav.factors.cross_residual`` (planar residual, pose Jacobian)
+``predict``                 ``ceilnav.model.odometry.predict`` (EKF prediction)
+``cross_factor``            ``ceilnav.model.factors.cross_residual`` (planar residual, pose Jacobian)
 ``innovation_m2``           the gate's ``nu^T S^-1 nu`` with ``S = J P J^T + R_a + R_m``
 ``pose_update``             Gauss-Newton on the prior plus the matched crosses
 ``pair_match_possible``     ``GlobalLocalizer._pair_candidates`` finds no candidate -> False
@@ -25,7 +25,7 @@ The planar cross factor of a detection (robot-frame point p, arm angle phi) of a
 ``m = (m_x, m_y, theta_m)`` from a pose ``x = (x, y, theta)``:
 ``h = R(theta)^T (m_xy - x_xy)``, ``r = [h - p, quarter_diff(theta_m - theta, phi)]``, pose
 Jacobian ``J = [[-c, -s, h_y], [s, -c, -h_x], [0, 0, -1]]`` (c, s = cos, sin theta). No camera or
-lens here: the detections come in already placed on the ceiling by ``ceilnav.camera``
+lens here: the detections come in already placed on the ceiling by ``ceilnav.model.camera``
 (``planar_obs``), and the model stays written once there.
 
 The incremental map (the "store") is a set of arrays of capacity K (one cross per detection at
@@ -43,8 +43,8 @@ import math
 import numba
 import numpy as np
 
-from ceilnav import _kernels as _loc_kernels
-from ceilnav.angles import QUARTER
+from ceilnav.localize import _kernels as _loc_kernels
+from ceilnav.model.angles import QUARTER
 
 _HALF = QUARTER / 2
 _TWO_PI = 2.0 * math.pi
@@ -60,7 +60,7 @@ def _wrap(a):
 
 @numba.njit(cache=True)
 def predict(pose, P, delta, Q):
-    """``ceilnav.odometry.predict`` in place on pose (3,) and P (3, 3): x' = x (+) delta,
+    """``ceilnav.model.odometry.predict`` in place on pose (3,) and P (3, 3): x' = x (+) delta,
     ``P' = F P F^T + G Q G^T`` with ``F = [[1, 0, a], [0, 1, b], [0, 0, 1]]``,
     ``G = blockdiag(R(theta), 1)`` (a, b: the new position's derivatives by the heading)."""
     x, y, th = pose[0], pose[1], pose[2]

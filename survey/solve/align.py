@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi
 from ceilnav.errors import CeilnavError
 
 

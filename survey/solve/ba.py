@@ -29,8 +29,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from ceilnav.angles import wrap_pi, wrap_quarter
-from ceilnav.camera import Camera
+from ceilnav.model.angles import wrap_pi, wrap_quarter
+from ceilnav.model.camera import Camera
 from survey.solve.graph import Graph
 from survey.solve.normal import NormalPattern, symmetric_from_upper
 from survey.solve.sparse_ldl import NotPositiveDefinite, SparseLDL

@@ -3,7 +3,7 @@
 The crosses carry no IDs, so which detections are the same cross is decided here, frame by frame:
 
 1. Predict the robot pose with the odometry increment (EKF prediction, covariance from the
-   ceilnav.odometry noise model): ``x' = x (+) d``, ``P' = F P F^T + G Q G^T``.
+   ceilnav.model.odometry noise model): ``x' = x (+) d``, ``P' = F P F^T + G Q G^T``.
 2. Gate: each detection (placed on the ceiling through ``Camera.unproject``) against the crosses
    of the map built so far that were seen *recently* (within ``recent_m`` metres of driving): the
    innovation ``nu = cross_residual(x', m_j, p_a, phi_a)`` (position, angle modulo pi/2) with
@@ -13,7 +13,7 @@ The crosses carry no IDs, so which detections are the same cross is decided here
 3. Update the pose (Gauss-Newton on the odometry prior plus the matched crosses).
 4. Loop closure: when the robot is within ``loop_window_m`` of crosses seen long ago ("old"),
    every ``loop_every`` frames the frame's detections are matched against those old crosses with
-   ``ceilnav.global_localization.GlobalLocalizer`` (pair signatures: length and relative angle,
+   ``ceilnav.localize.global_localization.GlobalLocalizer`` (pair signatures: length and relative angle,
    then 1.4 and verification), restricted to that window. A hypothesis must be unambiguous, have
    ``loop_min_inliers`` inliers, and give the same correction ``C = x_hyp (-) x'`` (within
    ``loop_agree_m``, ``loop_agree_rad``) on ``loop_consistent`` attempts in a row: consistency
@@ -28,7 +28,7 @@ Speed. What does not depend on the sequential state is computed once for the dri
 ceiling points and their covariances, odometry increments and their noise, the footprint). The
 frame loop -- steps 1-3 and 5, and the cheap checks of 4 -- runs compiled
 (survey.solve._frontend_kernels: copies of the planar algebra of ``cross_residual`` and
-``ceilnav.odometry.predict``, tested against them to 1e-12) and returns to Python only for a
+``ceilnav.model.odometry.predict``, tested against them to 1e-12) and returns to Python only for a
 loop-closure attempt with enough detections and old crosses in the window. There two necessary
 conditions of an accepted hypothesis are tested first, with the localizer's own tolerances and
 gate (widened by ``PAIR_SLACK`` = 1e-6 relative, so that the answer is always the localizer's):
@@ -51,13 +51,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from ceilnav import se2
-from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.camera import Camera, CeilingRays
-from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
+from ceilnav.model import se2
+from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera, CeilingRays
+from ceilnav.localize.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
-from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise, relative_motion
+from ceilnav.model.observations import planar_obs
+from ceilnav.model.odometry import OdometryNoise, relative_motion
 from survey.solve import _frontend_kernels as _fk
 
 _ANGLE_FLOOR2 = np.radians(0.05) ** 2  # rad^2 added to every angle variance

@@ -12,7 +12,7 @@ Factors (all residuals whitened, so the cost is a plain sum of squares, robust w
   (3,), with the Huber loss on ``|r_k|``;
 - odometry between consecutive frames i -> i', motion ``d = relative_motion(odo_i, odo_i')``:
   ``e = [R(theta_i)^T (t_i' - t_i) - d_xy, wrap_pi(theta_i' - theta_i - d_theta)]`` whitened by
-  ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.odometry.OdometryNoise.covariance``), squared loss;
+  ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.model.odometry.OdometryNoise.covariance``), squared loss;
 - priors on crosses (anchors, existing maps): ``S (m_j - mu)``, theta wrapped modulo pi/2;
 - with depth variables, a prior toward the nominal depth (the calibration's h_m):
   ``(d_j - depth_prior[j]) / depth_prior_sigma``, with the Huber loss at ``depth_prior_k``. Tight
@@ -31,7 +31,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ceilnav.odometry import OdometryNoise, relative_motion
+from ceilnav.model.odometry import OdometryNoise, relative_motion
 
 
 @dataclass

@@ -26,9 +26,9 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff, wrap_quarter
-from ceilnav.camera import Camera, CeilingRays
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_quarter
+from ceilnav.model.camera import Camera, CeilingRays
 
 
 def reassociate(camera: Camera, poses, det_frame, det_uv, det_theta, sigma_px, sigma_theta,
@@ -41,7 +41,7 @@ def reassociate(camera: Camera, poses, det_frame, det_uv, det_theta, sigma_px, s
     ``small`` detections may move too (a short track of a bigger cross, started at the wrong
     depth); only crosses with at least ``small`` take detections.
     """
-    from ceilnav.angles import quarter_diff as qd
+    from ceilnav.model.angles import quarter_diff as qd
 
     det_lm = np.asarray(det_lm).copy()
     n_obs = np.bincount(det_lm[det_lm >= 0], minlength=len(lms))

@@ -5,7 +5,7 @@ one Levenberg-Marquardt runs over every free pose, cross and depth (``x``, F col
 the calibration parameters that a survey can see (``c``, P columns, dense):
 
     f_px (k = f / h at the crosses' depths: the map's scale, pinned by anchors), cx, cy,
-    mount.x, mount.y, mount.theta, tilt.roll, tilt.pitch     (ceilnav.calib_params)
+    mount.x, mount.y, mount.theta, tilt.roll, tilt.pitch     (ceilnav.model.calib_params)
 
 Only the detection rows depend on ``c``; their columns ``dr/dc`` (3K, P) are central finite
 differences of ``detection_residuals`` through cameras from ``camera_from_params`` (steps
@@ -24,7 +24,7 @@ Observability: at lambda = 0, ``S = H_cc - H_xc^T H_xx^-1 H_xc`` is the calibrat
 information with poses, crosses and depths marginalised (the gauge is the graph's: anchors or the
 first pose). Before the refinement and again at its solution, the parameters whose marginal sigma
 exceeds their scale (calib_params.SCALE) are fixed at the given calibration's values, one at a
-time in calib_params.FIX_ORDER (ceilnav.observability.undetermined, as `calib ceiling` does), and
+time in calib_params.FIX_ORDER (ceilnav.estimation.observability.undetermined, as `calib ceiling` does), and
 reported as not observable with the reason (``EXPLAIN``); the others get the marginal sigmas of S
 at the solution. The map's covariances stay those of the survey given the refined calibration.
 
@@ -39,9 +39,9 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ceilnav.calib_params import camera_from_params, params_from_camera, step_of
-from ceilnav.camera import Camera
-from ceilnav.observability import marginal_covariance, undetermined
+from ceilnav.model.calib_params import camera_from_params, params_from_camera, step_of
+from ceilnav.model.camera import Camera
+from ceilnav.estimation.observability import marginal_covariance, undetermined
 from survey.solve.ba import _Linearizer, apply_step, factorize, normal_equations, total_cost
 from survey.solve.graph import Graph
 from survey.solve.residuals import detection_residuals

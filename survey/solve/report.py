@@ -3,7 +3,7 @@
     DIR/summary.txt     what the command printed, plus the timings
     DIR/landmarks.csv   id, x, y, theta, n_obs, rms_px, sd_x, sd_y, sd_theta, flags
     DIR/map.png         the robot's path and the crosses, coloured by RMS residual
-    DIR/report.html     all of the above on one self-contained page (ceilnav.report_html)
+    DIR/report.html     all of the above on one self-contained page (ceilnav.infra.report_html)
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ import numpy as np
 
 from ceilnav.formats import atomic_write_bytes, atomic_write_text
 from ceilnav.formats.csvtable import format_csv
-from ceilnav.report_html import HtmlReport
+from ceilnav.infra.report_html import HtmlReport
 
 HEADER = ["id", "x", "y", "theta", "n_obs", "rms_px", "sd_x", "sd_y", "sd_theta", "flags"]
 

@@ -22,8 +22,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.angles import quarter_diff, wrap_pi
-from ceilnav.camera import Camera
+from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera
 
 FD_STEP = 1e-7
 

@@ -33,13 +33,13 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from scipy.stats import chi2
 
-from ceilnav import se2
-from ceilnav.angles import wrap_pi, wrap_quarter
-from ceilnav.camera import Camera
+from ceilnav.model import se2
+from ceilnav.model.angles import wrap_pi, wrap_quarter
+from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Map, Poses
-from ceilnav.observations import planar_obs
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.observations import planar_obs
+from ceilnav.model.odometry import OdometryNoise
 from survey.solve.align import _transform_xyt, align_to_known
 from survey.solve.ba import information_matrix, solve_graph
 from survey.solve.covariance import landmark_marginals
@@ -477,7 +477,7 @@ def _graph(base: Graph, det_lm, det_frame, uv, theta, sig, sig_t, m, fix_first) 
 def _expected_in_view(camera: Camera, poses, xyt, margin_px) -> list[bool]:
     """Per cross (P, 3): does any pose put it at least margin_px inside the image?"""
     out = []
-    from ceilnav.global_localization import footprint_diameter
+    from ceilnav.localize.global_localization import footprint_diameter
 
     reach = footprint_diameter(camera, camera.h_m)
     for m in xyt:

@@ -22,8 +22,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from ceilnav import se2
-from ceilnav.angles import QUARTER, quarter_diff
+from ceilnav.model import se2
+from ceilnav.model.angles import QUARTER, quarter_diff
 
 
 def check_associations(det_lm, det_frame, res_norm2, poses, lms, obs_p, obs_phi, *,

@@ -4,7 +4,7 @@ Given the calibration's marginal information ``S`` (P, P) -- the Schur complemen
 calibration columns of a whitened Jacobian, with every nuisance variable (poses, crosses,
 depths) marginalised, ``S = H_cc - H_cx H_xx^-1 H_xc`` -- the covariance is ``S^-1``. No prior
 enters, so a direction the data do not constrain shows up as a (near) zero eigenvalue of S and a
-huge marginal sigma. Each parameter has a scale (ceilnav.calib_params.SCALE: 2 cm for the mount
+huge marginal sigma. Each parameter has a scale (ceilnav.model.calib_params.SCALE: 2 cm for the mount
 offset, 1 degree for its yaw, 1 % for f and h, ...); a marginal sigma above it means "not
 determined". Such parameters are fixed one at a time in the order calib_params.FIX_ORDER (the
 principal point before the mount offset, f before h: when two trade off exactly, the one with a
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.calib_params import FIX_ORDER, scale_of
+from ceilnav.model.calib_params import FIX_ORDER, scale_of
 
 
 def _normalized_cov(S, scales):

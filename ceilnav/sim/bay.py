@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Camera, Mount
 from ceilnav.formats import Detections, Drive, Map
-from ceilnav.odometry import OdometryNoise
+from ceilnav.model.odometry import OdometryNoise
 from ceilnav.sim.detections import simulate_detections
 from ceilnav.sim.odometry import simulate_odometry
 from ceilnav.sim.trajectory import calibration_bay

@@ -1,8 +1,8 @@
 """Measure `calib ceiling` against the simulator's truth over seeds: errors and honesty of sigmas.
 
-    uv run python -m calib.ceiling.accuracy --seeds 16            # with intrinsics
-    uv run python -m calib.ceiling.accuracy --seeds 8 --no-intrinsics --lens pinhole
-    uv run python -m calib.ceiling.accuracy --seeds 8 --two-heights --no-intrinsics
+    uv run python -m benchmarks/bench_calib_accuracy.py --seeds 16            # with intrinsics
+    uv run python -m benchmarks/bench_calib_accuracy.py --seeds 8 --no-intrinsics --lens pinhole
+    uv run python -m benchmarks/bench_calib_accuracy.py --seeds 8 --two-heights --no-intrinsics
 
 Prints, per parameter, the RMS and worst error and the RMS of the normalised errors
 (error / reported sigma: 1 when the sigmas are honest), and the share of correct mirrorings
@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from calib.ceiling.calibrate import calibrate_ceiling
-from calib.ceiling.simulate import errors, simulate_bay
+from ceilnav.sim.bay import errors, simulate_bay
 
 UNIT = {"k_px_per_m": (1.0, "px/m"), "f_px": (1.0, "px"), "h_m": (1e3, "mm"),
         "cx": (1.0, "px"), "cy": (1.0, "px"), "mount.x": (1e3, "mm"), "mount.y": (1e3, "mm"),

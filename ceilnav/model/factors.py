@@ -1,7 +1,7 @@
 """Residuals of the planar cross factor, with their Jacobians, vectorised.
 
 A robot at pose ``x = (x, y, theta)`` sees a cross ``m = (x_m, y_m, theta_m)`` at ``(p, phi)`` in
-its frame (ceilnav.observations). The predicted observation is the seed's 1.2 with ``k = 1``:
+its frame (ceilnav.model.observations). The predicted observation is the seed's 1.2 with ``k = 1``:
 
     p_hat   = R(theta)^T (m_xy - x_xy)
     phi_hat = theta_m - theta            (modulo pi/2)
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.angles import quarter_diff
+from ceilnav.model.angles import quarter_diff
 
 
 def cross_residual(pose, marker, p, phi, marker_jacobian: bool = True):

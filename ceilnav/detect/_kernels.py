@@ -1134,7 +1134,7 @@ def pass_checks(uv, theta, reach, n_in, cnt, resid, perp, off, width, hmed, n_ag
 
 @numba.njit(cache=True, error_model="numpy")
 def symmetric_angle(d1, d2):
-    """(K,) ``ceilnav.camera.symmetric_arm_angle`` of the raw arm directions d1, d2 (K, 2):
+    """(K,) ``ceilnav.model.camera.symmetric_arm_angle`` of the raw arm directions d1, d2 (K, 2):
     ``arg(z1^2 / |z1|^2 + z2^2 / |z2|^2) / 4`` modulo pi/2, with ``z = (dx + i dy)^2``."""
     K = d1.shape[0]
     out = np.empty(K)

@@ -53,12 +53,13 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError, cKDTree
 from scipy.stats import binom, chi2
 
-from ceilnav import se2, seed
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi
-from ceilnav.camera import Camera, CeilingRays
-from ceilnav.observations import PlanarObs, planar_obs
-from ceilnav.pair_index import PairIndex
-from ceilnav.pose_from_crosses import refine_pose
+from ceilnav.model import se2
+from ceilnav.model import seed
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi
+from ceilnav.model.camera import Camera, CeilingRays
+from ceilnav.model.observations import PlanarObs, planar_obs
+from ceilnav.localize.pair_index import PairIndex
+from ceilnav.localize.pose_from_crosses import refine_pose
 
 
 @dataclass(frozen=True)

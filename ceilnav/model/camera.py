@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import mrcal
 import numpy as np
 
-from ceilnav.angles import quarter_diff, wrap_quarter
+from ceilnav.model.angles import quarter_diff, wrap_quarter
 
 
 @dataclass(frozen=True)
@@ -102,13 +102,13 @@ def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
     d alpha_2/d phi = (d1 x d2)/|d2|^2, and their mean is the slope. Two steps reach 1e-13 rad.
 
     A handful of detections (a tracking frame) is solved by a compiled loop,
-    ``ceilnav._kernels.arm_angles``: the same steps as the array form, which is its specification
+    ``ceilnav.localize._kernels.arm_angles``: the same steps as the array form, which is its specification
     (tests/test_model.py checks they agree to 1e-12 rad, and re-projected to 1e-9 px). Below about
     ``_SCALAR_MAX`` rows the array form's per-call overhead costs more than the loop; numba is
     imported on the first such call.
     """
     if len(theta_i) <= _SCALAR_MAX:
-        from ceilnav._kernels import arm_angles  # numba, on first use only
+        from ceilnav.localize._kernels import arm_angles  # numba, on first use only
 
         return arm_angles(np.ascontiguousarray(theta_i, float), np.ascontiguousarray(dq_da, float),
                           int(iterations))

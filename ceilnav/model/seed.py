@@ -10,7 +10,7 @@ angle of one arm. A marker is ``(x_m, y_m, theta_m)``; a robot pose is ``(x_r, y
     1.3  theta = theta_m - theta_i (mod pi/2): four poses explain one cross
     1.4  two crosses: [[dx_i, -dy_i], [dy_i, dx_i]] [cos, sin]^T = k dm  gives theta uniquely
 
-The general camera (ceilnav.camera) turns a pixel detection into a point on the ceiling in the
+The general camera (ceilnav.model.camera) turns a pixel detection into a point on the ceiling in the
 robot frame, in metres; these formulas with ``k = 1`` then hold for it too.
 
 Example:
@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
 
 
 def world_from_image(pose, obs, k):
@@ -94,7 +94,7 @@ def identify_by_relative_angle(markers, obs, sigma_theta, n_sigma=3.0):
     assignments that fit within ``n_sigma`` of the relative angle's noise: ``[(0, 1)]`` means
     obs[0] is markers[0]; ``[(1, 0)]`` the swap. Both are returned, meaning ambiguous, when the
     map's relative angle is near a multiple of pi/4 (then the swapped relative angle is the
-    same modulo pi/2). ``ceilnav.pose_from_crosses`` goes further and also uses the heading.
+    same modulo pi/2). ``ceilnav.localize.pose_from_crosses`` goes further and also uses the heading.
     """
     markers, obs = np.asarray(markers, float), np.asarray(obs, float)
     tol = n_sigma * np.sqrt(2.0) * sigma_theta

@@ -16,7 +16,7 @@ import numpy as np
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Calibration, Detections, Drive, Map, Poses
-from ceilnav.localizer import Localizer, LocalizerConfig, LocalizerOutput
+from ceilnav.localize.localizer import Localizer, LocalizerConfig, LocalizerOutput
 
 
 @dataclass

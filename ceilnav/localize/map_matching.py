@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import quarter_diff
+from ceilnav.model.angles import quarter_diff
 
 
 def match_projected(q_px, theta_i, uv, theta, max_px: float, max_rad: float) -> np.ndarray:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ceilnav.angles import QUARTER, quarter_diff, wrap_quarter
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_quarter
 
 
 class PairIndex:

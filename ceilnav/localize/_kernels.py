@@ -8,13 +8,13 @@ and tests/test_model.py check they agree to 1e-12):
 =========================  ===========================================================
 kernel                      specification
 =========================  ===========================================================
-``arm_angles``              ``ceilnav.camera._arm_angle_arrays`` (the arm-angle Newton steps)
-``frame_observations``      ``ceilnav.observations.planar_obs`` at each ceiling depth
-``associate``               ``ceilnav.factors.cross_residual`` and ``r^T (J P J^T + R)^-1 r``
+``arm_angles``              ``ceilnav.model.camera._arm_angle_arrays`` (the arm-angle Newton steps)
+``frame_observations``      ``ceilnav.model.observations.planar_obs`` at each ceiling depth
+``associate``               ``ceilnav.model.factors.cross_residual`` and ``r^T (J P J^T + R)^-1 r``
 ``ekf_update``              the stacked EKF update (``H = P0^-1 + J^T W J``), its likelihood
 =========================  ===========================================================
 
-No lens model here: mrcal stays the lens (ceilnav.camera). Symmetric 3x3 matrices travel as their
+No lens model here: mrcal stays the lens (ceilnav.model.camera). Symmetric 3x3 matrices travel as their
 six entries ``(00, 01, 02, 11, 12, 22)``; the planar cross factor of a detection at a pose is its
 linearisation ``lin = (e0, e1, e2, hx, hy)``: the residual ``r = [h - p, quarter_diff(theta_m -
 theta, phi)]`` with ``h = R(theta)^T (m_xy - x_xy)``, whose pose Jacobian is
@@ -38,7 +38,7 @@ import math
 import numba
 import numpy as np
 
-from ceilnav.angles import QUARTER
+from ceilnav.model.angles import QUARTER
 
 _HALF = QUARTER / 2
 
@@ -48,7 +48,7 @@ _HALF = QUARTER / 2
 def arm_angles(theta_i, dq_da, iterations):
     """Robot-frame arm angles phi (N,) of image angles theta_i (N,) through dq_da (N, 2, 2).
 
-    ``ceilnav.camera.arm_angle_from_image``: start from the back-mapped arms, then Newton steps on
+    ``ceilnav.model.camera.arm_angle_from_image``: start from the back-mapped arms, then Newton steps on
     ``phi -> symmetric_arm_angle(A u(phi), A u(phi + pi/2))``. For an arm direction
     (x, y) = |d| (cos alpha, sin alpha): ``(u, v) = (x^2 - y^2, 2 x y)`` is (x + iy)^2 and
     ``exp(4i alpha) = (u^2 - v^2, 2 u v) / (u^2 + v^2)``; the slope is

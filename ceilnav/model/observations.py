@@ -1,7 +1,7 @@
 """Detections on the ceiling, in the robot frame: what the planar pose solvers consume.
 
 A detection (pixel q, image angle theta_i, pixel sigma) becomes, through the camera model, a ray
-``a`` per metre of depth and an arm angle ``phi`` in the robot frame (ceilnav.camera.CeilingRays).
+``a`` per metre of depth and an arm angle ``phi`` in the robot frame (ceilnav.model.camera.CeilingRays).
 At a ceiling depth ``h`` the cross centre is at ``p = mount_xy + h a`` in the robot frame, with
 covariance ``h^2 (da/dq) diag(sigma_px^2) (da/dq)^T``. This is the seed's ``(h/f) (x_i, y_i)``
 for a real camera: the seed's formulas hold for ``(p, phi)`` with ``k = 1``.
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ceilnav.camera import Camera, CeilingRays
+from ceilnav.model.camera import Camera, CeilingRays
 
 
 @dataclass(frozen=True)

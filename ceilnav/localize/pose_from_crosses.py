@@ -1,6 +1,6 @@
 """Robot pose from crosses with known positions: one cross, two crosses, N crosses.
 
-Observations are ``PlanarObs`` (robot-frame, metres; ceilnav.observations), so these solvers hold
+Observations are ``PlanarObs`` (robot-frame, metres; ceilnav.model.observations), so these solvers hold
 for any lens, mount and tilt; with the seed's camera they are exactly the seed's 1.3 and 1.4.
 
 - One cross: four candidate poses (1.3), a quarter turn apart, each reproducing the observation.
@@ -13,7 +13,7 @@ for any lens, mount and tilt; with the seed's camera they are exactly the seed's
   heading then disagrees with its arms by pi/4), and only a relative angle near 0 modulo pi/2,
   where the pair looks the same after a half turn, stays ambiguous. Then both hypotheses are
   returned, never a silent guess.
-- N crosses: weighted Gauss-Newton on ``ceilnav.factors.cross_residual``, with the covariance.
+- N crosses: weighted Gauss-Newton on ``ceilnav.model.factors.cross_residual``, with the covariance.
 """
 
 from __future__ import annotations
@@ -24,10 +24,10 @@ from itertools import permutations
 import numpy as np
 from scipy.stats import chi2
 
-from ceilnav import seed
-from ceilnav.angles import wrap_pi
-from ceilnav.factors import cross_residual, observation_information
-from ceilnav.observations import PlanarObs
+from ceilnav.model import seed
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.factors import cross_residual, observation_information
+from ceilnav.model.observations import PlanarObs
 
 
 @dataclass

@@ -12,12 +12,12 @@ A parameter set is a dict ``name -> value`` over these names (units as in calib.
     odometry_scale  true distance = odometry_scale * odometry distance
 
 ``SCALE`` is the uncertainty beyond which a parameter counts as not determined by the data
-(ceilnav/observability.py): a standard deviation larger than it means the data do not pin it down.
+(ceilnav/estimation/observability.py): a standard deviation larger than it means the data do not pin it down.
 ``FIX_ORDER`` is the order in which undetermined parameters are fixed at their defaults: the
 principal point before the mount (with one ceiling height they trade off exactly), f before h.
 
 Example:
-    >>> from ceilnav.camera import Camera
+    >>> from ceilnav.model.camera import Camera
     >>> base = Camera.pinhole(600.0, 320.0, 240.0, (640, 480), h_m=1.0)
     >>> cam = camera_from_params(base, False, {"h_m": 2.5, "mount.theta": 0.3})
     >>> round(cam.k_px_per_m, 6), cam.mount.theta
@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.camera import Camera, Mount
+from ceilnav.model.camera import Camera, Mount
 
 NAMES = ("f_px", "cx", "cy", "h_m", "mount.z", "mount.x", "mount.y", "mount.theta",
          "tilt.roll", "tilt.pitch", "odometry_scale")

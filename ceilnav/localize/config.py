@@ -1,6 +1,6 @@
-"""The localizer's settings file (YAML, ``format: ceilnav.localizer-config``).
+"""The localizer's settings file (YAML, ``format: ceilnav.localize.localizer-config``).
 
-    format: ceilnav.localizer-config
+    format: ceilnav.localize.localizer-config
     version: 1
     sigma_px: 0.3                 # detection centre sigma, pixels
     sigma_theta_deg: 0.5          # detection angle sigma, degrees
@@ -28,10 +28,10 @@ import numpy as np
 from ceilnav.errors import FormatError
 from ceilnav.formats.validate import (check_format, check_known_keys, expect_number,
                                       load_yaml_mapping)
-from ceilnav.localizer import LocalizerConfig
-from ceilnav.odometry import OdometryNoise
+from ceilnav.localize.localizer import LocalizerConfig
+from ceilnav.model.odometry import OdometryNoise
 
-FORMAT = "ceilnav.localizer-config"
+FORMAT = "ceilnav.localize.localizer-config"
 KEYS = ("sigma_px", "sigma_theta_deg", "odometry_alpha", "gate_p", "kidnap_frames",
         "ambiguity_ratio", "lost_sigma_xy", "no_odometry_sigma_speed", "no_odometry_sigma_turn_deg")
 

@@ -13,7 +13,7 @@ measurement likelihood, pruned when they fall behind.
 
 Per frame:
 1. Predict every hypothesis with the odometry increment, noise from the Probabilistic Robotics
-   odometry model (ceilnav.odometry; alpha1..alpha4 plus a per-step floor). Without odometry the
+   odometry model (ceilnav.model.odometry; alpha1..alpha4 plus a per-step floor). Without odometry the
    robot moves at an unknown velocity, the same over the gap: after tau seconds since the last
    fix (an odometry reading or an update from crosses) the pose has moved by ``v tau`` with v of
    sigma ``no_odometry_sigma_speed`` (m/s, each axis) and ``no_odometry_sigma_turn`` (rad/s), so
@@ -38,7 +38,7 @@ Per frame:
    chance: a moved robot would not see them; the rest are false detections). A hypothesis too
    uncertain for nearest-cross association (position sigma above ``lost_sigma_xy``) is not
    updated: global localization places the robot instead. Global localization's answer is
-   adopted only when it is better than chance (ceilnav.global_localization, step 5); adopted
+   adopted only when it is better than chance (ceilnav.localize.global_localization, step 5); adopted
    while the belief was lost (not in the frame of a contradiction with a sure, better answer),
    it is reported 'ambiguous' until a later frame confirms it (``confirm_matches`` crosses
    matched at the pose the odometry predicts). A contradicted belief is reported as 'lost',
@@ -55,7 +55,7 @@ the NEES on the simulated calibration bay averages 3.2 (0.02 px: 31; 0.05 px: 7.
 
 Cost: a tracking frame has a handful of detections, so the per-detection 3x3 algebra (the
 frame's observations, gating, the stacked update, its likelihood) runs as compiled loops
-(ceilnav._kernels, numba), what does not depend on the pose is computed once per frame
+(ceilnav.localize._kernels, numba), what does not depend on the pose is computed once per frame
 (``_frame``), and each hypothesis caches the map crosses around it for the nearest-cross search
 (``_nearest``, exact: it falls back to the k-d tree when a distance bound cannot prove the
 answer). tests/test_localizer_fast.py checks these against the plain numpy forms;
@@ -76,11 +76,11 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.stats import chi2
 
-from ceilnav.angles import wrap_pi
-from ceilnav.camera import Camera
-from ceilnav.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
+from ceilnav.model.angles import wrap_pi
+from ceilnav.model.camera import Camera
+from ceilnav.localize.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
-from ceilnav.odometry import OdometryNoise, predict, relative_motion
+from ceilnav.model.odometry import OdometryNoise, predict, relative_motion
 
 
 @dataclass(frozen=True)
@@ -148,7 +148,7 @@ class Localizer:
 
     Example:
         >>> import numpy as np
-        >>> from ceilnav.camera import Camera
+        >>> from ceilnav.model.camera import Camera
         >>> cam = Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.5)
         >>> xyt = np.array([[0.0, 0.0, 0.1], [0.8, 0.3, 0.5], [-0.5, 0.6, 1.2]])
         >>> loc = Localizer(xyt, cam)
@@ -276,10 +276,10 @@ class Localizer:
     def _frame(self, rays, sig) -> "_Frame":
         """This frame's detections on each ceiling level, with what does not depend on the pose.
 
-        The maths of ``ceilnav.observations.planar_obs``: at depth h the centre is at
+        The maths of ``ceilnav.model.observations.planar_obs``: at depth h the centre is at
         ``p = mount_xy + h a`` with covariance ``cov_p = h^2 sigma_px^2 (da/dq)(da/dq)^T``; the
         arm angle's variance is ``sigma_theta^2``. Computed once per frame for all hypotheses
-        (``ceilnav._kernels.frame_observations``): per level the points p (K, 2) (for the
+        (``ceilnav.localize._kernels.frame_observations``): per level the points p (K, 2) (for the
         nearest-cross search) and per detection the residual covariance R = blockdiag(cov_p,
         sigma_theta^2), its inverse W (used without map covariances: R is then the same for
         every hypothesis), both as the six entries (00, 01, 02, 11, 12, 22) of a symmetric 3x3
@@ -375,10 +375,10 @@ class Localizer:
     def _update(self, tr: Track, frame):
         """Associate and update one track; returns (matched, detections, matched crosses).
 
-        Association (``ceilnav._kernels.associate``): each detection goes to the nearest map
+        Association (``ceilnav.localize._kernels.associate``): each detection goes to the nearest map
         cross on each level (``_candidates``) and keeps the level with the smallest innovation
         ``m2 = r^T S^-1 r``, ``S = J P J^T + R``; it is accepted when m2 passes the gate, one
-        detection per cross (the best fitting). Update (``ceilnav._kernels.ekf_update``): all
+        detection per cross (the best fitting). Update (``ceilnav.localize._kernels.ekf_update``): all
         matched detections form one stacked measurement (3K rows), accumulated block by block:
         ``H = P0^-1 + sum J^T W J``, ``step = H^-1 (sum J^T W r)``, ``P = H^-1``, iterated while
         the step's linearisation error is above ``relinearise_tol`` of the posterior position
@@ -503,9 +503,9 @@ class Localizer:
 
 @functools.cache
 def _compiled():
-    """ceilnav._kernels: numba is imported with the first Localizer (not by ``import ceilnav``)
+    """ceilnav.localize._kernels: numba is imported with the first Localizer (not by ``import ceilnav``)
     and every kernel compiled or loaded from its cache then."""
-    from ceilnav import _kernels
+    from ceilnav.localize import _kernels
 
     _kernels.warm_up()
     return _kernels
@@ -514,7 +514,7 @@ def _compiled():
 class _Frame:
     """A frame's detections: arm angles phi (K,) and, per ceiling level (L of them), the
     robot-frame points p (L, K, 2) with their largest norm p_max (L,), the residual covariances
-    R and their inverses W (L, K, 6) and det R (L, K) (``ceilnav._kernels.frame_observations``)."""
+    R and their inverses W (L, K, 6) and det R (L, K) (``ceilnav.localize._kernels.frame_observations``)."""
 
     __slots__ = ("phi", "p", "p_max", "R", "W", "det_R")
 

@@ -1,0 +1,1 @@
+"""Infrastructure: worker process pools (``parallel``) and self-contained HTML reports."""
