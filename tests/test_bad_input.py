@@ -719,8 +719,18 @@ def test_localizer_burst_of_false_detections(seed):
 
 
 def test_localizer_heavy_burst_of_false_detections():
+    """Ten frames with 25 false crosses each among the 2-5 true ones: no confident wrong pose;
+    the tracked hypothesis keeps its true crosses through the burst, and after it the localizer
+    is ok and within millimetres of the truth (a localizer lost in every frame fails here)."""
     truth, outs = _burst_run(21, 25)
     _never_confidently_wrong(outs, truth)
+    burst, after = range(60, 70), range(70, len(truth))
+    assert sum(outs[i].status == "ok" for i in burst) >= 8
+    ok_after = [i for i in after if outs[i].status == "ok"]
+    assert ok_after and ok_after[0] <= 73
+    assert len(ok_after) >= 0.95 * len(after)
+    assert max(_err(outs[i], truth[i]) for i in ok_after) < 0.005
+    assert outs[-1].status == "ok" and _err(outs[-1], truth[-1]) < 0.003
 
 
 def test_localizer_cross_removed_since_the_survey():
