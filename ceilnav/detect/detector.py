@@ -35,7 +35,8 @@ class Detections:
     """Crosses found in one image.
 
     uv:       (K, 2) raw pixel centres (u right, v down; pixel centres at integers).
-    theta:    (K,) image angle of one arm, atan2(dv, du), modulo pi/2 in [0, pi/2).
+    theta:    (K,) image angle in [0, pi/2): the symmetric angle of both arms,
+              ``camera.symmetric_arm_angle`` (docs/formats.md, detections).
     sigma_px: (K,) estimated per-axis standard deviation of the centre, pixels.
     score:    (K,) in [0, 1]: fraction of inlier edge profiles times fraction of tips found.
     width_px, length_px: (K,) measured arm width and tip-to-tip length, pixels.

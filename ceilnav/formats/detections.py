@@ -6,8 +6,10 @@
     0.1,318.0,206.5,0.79,0.4
 
 t: the frame's time (seconds, as in frames.csv). u, v: the cross centre in raw pixel coordinates
-(u right, v down, of the distorted image). theta: image angle of one arm, ``atan2(dv, du)`` modulo
-pi/2, in [0, pi/2) (any finite value is read and wrapped). Extra columns (``sigma_px``,
+(u right, v down, of the distorted image). theta: the image angle in [0, pi/2), the symmetric
+angle of both arms ``arg(exp(4i alpha_1) + exp(4i alpha_2)) / 4`` with ``alpha_k`` the arms'
+image directions ``atan2(dv, du)`` (``ceilnav.model.camera.symmetric_arm_angle``; any finite value
+is read and wrapped). Extra columns (``sigma_px``,
 ``score``...) are kept: numeric ones as float arrays (empty cells NaN), others as strings.
 Rows need not be sorted.
 
@@ -40,7 +42,7 @@ class Detections:
 
     t:     (K,) frame time of each detection, seconds.
     uv:    (K, 2) cross centre, raw pixels.
-    theta: (K,) image angle of one arm in [0, pi/2).
+    theta: (K,) image angle in [0, pi/2), the symmetric angle of both arms.
     extra: column name -> (K,) array (float, or str for non-numeric columns).
     source: the file read (for messages); lines: (K,) its line numbers.
     """
