@@ -1,9 +1,11 @@
-"""The seed's idealised planar model (docs/reference: robot-perception.md, sections 1.1 to 1.4).
+"""The seed's idealised planar model: formulas 1.1 to 1.4, the starting point of the localization.
 
 Camera looking straight up at the robot's centre, no lens distortion, image axes along the robot's
 axes, scale ``k = f / h`` (pixels per metre on the ceiling). An observation is ``(x_i, y_i,
 theta_i)``: the cross centre in image coordinates relative to the principal point and the image
-angle of one arm. A marker is ``(x_m, y_m, theta_m)``; a robot pose is ``(x_r, y_r, theta)``.
+angle of one arm (in this conformal image both arms give the same angle modulo pi/2). A marker is
+``(x_m, y_m, theta_m)``; a robot pose is ``(x_r, y_r, theta)``. The numbering 1.1 to 1.4 is the
+one docs/localization.md and docs/conventions.md use; this docstring is their definition.
 
     1.1  m = R(theta) (1/k) i + r,           theta_m = theta_i + theta
     1.2  i = k R(theta)^T (m - r),           theta_i = theta_m - theta
@@ -94,7 +96,8 @@ def identify_by_relative_angle(markers, obs, sigma_theta, n_sigma=3.0):
     assignments that fit within ``n_sigma`` of the relative angle's noise: ``[(0, 1)]`` means
     obs[0] is markers[0]; ``[(1, 0)]`` the swap. Both are returned, meaning ambiguous, when the
     map's relative angle is near a multiple of pi/4 (then the swapped relative angle is the
-    same modulo pi/2). ``ceilnav.localize.pose_from_crosses`` goes further and also uses the heading.
+    same modulo pi/2). ``ceilnav.localize.pose_from_crosses`` goes further and also uses the
+    heading.
     """
     markers, obs = np.asarray(markers, float), np.asarray(obs, float)
     tol = n_sigma * np.sqrt(2.0) * sigma_theta
