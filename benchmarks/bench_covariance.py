@@ -1,5 +1,5 @@
 """Benchmark of the survey's marginal covariances: the reduced (segment) Schur method against
-the dense Schur complement it replaced, on the same information matrix.
+the dense Schur complement (the reference), on the same information matrix.
 
 The graph is built from the simulator's truth (true associations, linearised at the true poses
 and crosses): the covariance step alone, without running the whole survey. Sizes as in

@@ -8,16 +8,16 @@ Global localization: kidnapped-robot queries with 3 detections against random ma
 pose holds the truth within its covariance (chi-square, 3 dof, tail 1e-4). A burst of false
 detections: 3 or 4 true detections among 25 false ones (uniform in the image and in angle), and the
 25 false ones alone ("wrong ok" counts 'ok' answers away from the truth), on a 1,000-cross map;
-baseline in the same run: the same localizer trying only the 20 longest detection pairs (the
-default before the fallback to the other pairs). Tracking: Localizer.step with 5 detections per
+baseline in the same run: the same localizer trying only the 20 longest detection pairs
+(without the fallback to the other pairs when those leave it lost). Tracking: Localizer.step with 5 detections per
 frame along a drive, after the first frame. Baselines measured in the same run:
 - global localization: a brute-force matcher that tries every ordered map pair within the
   camera's footprint for one detection pair (what the pair index avoids), on the maps where it
   finishes in reasonable time;
 - tracking: the cost of the camera's unprojection of the same detections alone (mrcal and the
   arm-angle inversion), the floor below which no step can go; and one plain numpy EKF update
-  with the same 5 detections (np.linalg on the 3x3 blocks, einsum sums), the form the step
-  replaced.
+  with the same 5 detections (np.linalg on the 3x3 blocks, einsum sums), the plain form of the
+  step's update.
 The tracking step's per-detection loops are compiled (ceilnav.localize._kernels, numba). ``--warm-up``
 also times, in fresh processes, the import of the localizer, the construction of the first
 Localizer (numba's import and the kernels' compilation or loading from the cache) and its first

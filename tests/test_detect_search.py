@@ -1,6 +1,6 @@
 """The compiled candidate search and refinement loop against their OpenCV / numpy specifications.
 
-``_detect_kernels.binary_open`` is the opening by a square written with ``cv2.erode`` and
+``ceilnav.detect._kernels.binary_open`` is the opening by a square written with ``cv2.erode`` and
 ``cv2.dilate`` (``_open``), and it does not move the mask; ``split_estimates`` and
 ``candidate_search`` are the candidate search of candidates.py written with OpenCV openings and
 Python loops (``_reference_split``, ``_reference_search``); ``pass_update`` is refine.py's

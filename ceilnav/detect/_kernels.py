@@ -1,8 +1,8 @@
 """Compiled inner loops of the cross detector: candidate blobs and refinement (numba, ``cache=True``).
 
-A frame has a handful of candidates; written as numpy calls on small arrays, a refinement pass cost
-about 150 calls (~1.7 ms) whatever their number. These kernels are the same formulas as loops,
-compiled. Their specifications are the ``_reference_*`` functions in tests/test_detect.py and
+A frame has a handful of candidates; written as numpy calls on small arrays, a refinement pass
+costs about 150 calls (~1.7 ms) whatever their number. These kernels are the same formulas as
+loops, compiled. Their specifications are the ``_reference_*`` functions in tests/test_detect.py and
 tests/test_detect_search.py (numpy, or OpenCV for the blob labelling, distances and openings),
 which check that they agree to 1e-9 px:
 

@@ -18,11 +18,13 @@ over the drive and keeps, from the crosses it finds there,
 
 With fewer than ``min_crosses`` (10) crosses found the base settings are returned unchanged
 (``ceilnav.detect.drive.config_for_drive`` then tries a wider search).
-Every other setting comes from ``base``. On rendered drives like ``benchmarks/bench_detect.py``'s
-frames (6 cameras, 30 frames each, crosses 30 to 65 px, sized on 12 frames of each; 2026-12-18)
-the measured settings found 99.8 % of 928 crosses in 1.16 ms a frame, the defaults 92.5 % in
-26 ms, and ``DetectorConfig.for_camera`` with the crosses' true size 99.7 % in 2.0 ms, none of
-them a false one; ``tests/test_detect_autosize.py`` checks two such drives against truth.
+Every other setting comes from ``base``. Why measure: the wide defaults' top-hat square must
+hold the widest cross they allow, so light panels narrower than that stay in the mask and merge
+with the crosses near them, and the opening can be no wider than the thinnest arm allowed; ranges
+measured on the drive are narrow, so the detector is both faster and finds more
+(``benchmarks/bench_detect_settings.py``, docs/performance.md: 99.8 % against the defaults'
+92.5 %, at a twentieth of their time). ``tests/test_detect_autosize.py`` checks two rendered
+drives against truth.
 
 Example:
     >>> import numpy as np, cv2

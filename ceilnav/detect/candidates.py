@@ -31,11 +31,11 @@ after the image-wide top-hat, threshold and opening (OpenCV's, vectorised) is on
 by union-find (8-connected) and gives every blob of cross extent its box, pixel count, pixels,
 distances (the exact values of ``cv2.distanceTransform(DIST_L2, 5)``) and, for a
 lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others
-(``_detect_kernels.binary_open``, bit for bit this module's ``binary_open``;
+(``_kernels.binary_open``, bit for bit this module's ``binary_open``;
 ``component_estimates`` labels the opened masks and estimates their parts of cross size;
 ``half_level_mask`` gives the half-contrast mask). The
-candidates are those of the Python loop with OpenCV openings it replaced, in the same order
-(tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
+candidates are those of the plain Python loop with OpenCV openings and labelling that is the
+kernels' specification, in the same order (tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
 top-hat of the inverted image, without inverting it. At scale > 1 the blob loop stays in Python
 (the split needs a full-resolution top-hat around the blob).
 
@@ -228,7 +228,7 @@ def _buffers(shape, n: int) -> list:
 
 
 def _plausible(e, lim) -> bool:
-    """``_detect_kernels._plausible``: an estimate (cx, cy, phi, W, L) of plausible size."""
+    """``_kernels._plausible``: an estimate (cx, cy, phi, W, L) of plausible size."""
     W, L = e[3], e[4]
     return lim[0] <= L <= lim[1] and lim[2] <= W <= lim[3] and lim[4] <= W / L <= lim[5]
 
@@ -240,7 +240,7 @@ def _blobs(mask: np.ndarray, a_lo: float, side_lo: float, a_hi: float = np.inf,
     a_hi pixels, a bounding box within side_hi and square to a factor 1.67 (what a lone cross
     looks like).
 
-    One compiled call (``_detect_kernels.mask_blobs``): the mask's runs, labelled by union-find
+    One compiled call (``_kernels.mask_blobs``): the mask's runs, labelled by union-find
     (8-connected), give each blob's box and pixels; then its distances (``_dist``) and
     ``blob_estimate`` (ROI coordinates). Blobs in reverse raster order of their first pixel (the
     order of the outer outlines of ``cv2.findContours``, used before: the same candidates in the

@@ -136,7 +136,7 @@ def _checks(config: DetectorConfig, with_camera: bool) -> tuple:
 def _pass(img, sign, c, phi, W, L, T, config: DetectorConfig, space: FitSpace, checks):
     """One pass: edge profiles around the current estimate, line fits, tips and checks.
 
-    Two compiled calls (``_detect_kernels.pass_fit``: profiles, raw -> fit table, bar fits,
+    Two compiled calls (``_kernels.pass_fit``: profiles, raw -> fit table, bar fits,
     centre; ``pass_finish``: angle, scales, tips, checks) around the exact fit -> raw mapping of
     the centre and of two points either side of it along each arm (``FitSpace.to_raw``, mrcal).
     Returns ``pass_finish``'s uv (K, 2), theta, sigma, score, width, length (K,), ok (K,).

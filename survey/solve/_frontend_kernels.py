@@ -4,8 +4,8 @@ survey.solve.frontend describes the method; this module runs its sequential part
 gating, the robust pose update and the incremental map's bookkeeping -- as loops over floats,
 frame after frame, and returns to Python only on the frames where a loop-closure attempt needs
 ``ceilnav.localize.global_localization.GlobalLocalizer``. A frame of the survey has a handful of
-detections, so written as numpy calls its 3x3 algebra cost far more in call overhead than in
-arithmetic (4.9 s of association at 10,000 frames, most of it overhead).
+detections, so written as numpy calls its 3x3 algebra costs far more in call overhead than in
+arithmetic.
 
 The formulas are compiled copies of the planar algebra of the model, each with the numpy form
 that is its specification (tests/test_frontend_fast.py checks them against it to 1e-12):

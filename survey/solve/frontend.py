@@ -36,10 +36,12 @@ some pair of detections matches a pair of the old crosses in length, relative an
 heading (else it answers 'lost'), and some three detections can be inliers of one pose (else
 its best hypothesis has fewer than 3 inliers). The GlobalLocalizer is built only for attempts
 that pass. On the benchmark's 10,000-frame drive 1,889 attempts reach these tests and 5 the
-localizer; association takes 0.2-0.3 s instead of 5.4-8 s, with the same associations (every
-``assoc`` entry, the crosses and the loop closures; poses and crosses agree to 1e-12); at 50,000
-frames (79 loop closures, also the same) 7 s instead of 98 s (loaded machine). Measured as
-``res.timings['associate']`` of benchmarks/bench_survey.py (docs/performance.md, "Survey solve").
+localizer. Being necessary conditions, the tests change no association: the pair test never
+rejects a frame the localizer has candidates for (tests/test_frontend_fast.py), and on the
+benchmark's drives every ``assoc`` entry, the crosses and the loop closures are those of asking
+the localizer every time (poses and crosses agree to 1e-12). Association time:
+``res.timings['associate']``, reported by benchmarks/bench_survey.py (docs/performance.md,
+"Survey solve").
 A process's first compiled call costs about 0.6 s more (numba's start-up; with an empty cache
 in ``__pycache__`` the kernels compile once, for 10-30 s).
 """
