@@ -33,9 +33,9 @@ distances (the exact values of ``cv2.distanceTransform(DIST_L2, 5)``) and, for a
 lone-cross-shaped blob only, its estimate; ``split_estimates`` splits the others
 (``_kernels.binary_open``, bit for bit this module's ``binary_open``;
 ``component_estimates`` labels the opened masks and estimates their parts of cross size;
-``half_level_mask`` gives the half-contrast mask). The
-candidates are those of the plain Python loop with OpenCV openings and labelling that is the
-kernels' specification, in the same order (tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
+``half_level_mask`` gives the half-contrast mask). The candidates are those of the plain Python
+loop with OpenCV openings and labelling that is the kernels' specification, in the same order
+(tests/test_detect_search.py). Dark markers take the black-hat ``close(I) - I``, which is the
 top-hat of the inverted image, without inverting it. At scale > 1 the blob loop stays in Python
 (the split needs a full-resolution top-hat around the blob).
 
