@@ -476,7 +476,11 @@ def check_case(case: Case, r, d: Path, before: dict) -> str:
     return line
 
 
-@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+SLOW_CASES = {"images-black", "survey-one-cross"}  # the detector over a drive; a whole survey
+
+
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c.id in SLOW_CASES
+                                  else c for c in CASES], ids=[c.id for c in CASES])
 def test_bad_input(case, data, tmp_path):
     r, d, before = run_case(case, data, tmp_path)
     check_case(case, r, d, before)
@@ -519,6 +523,7 @@ def test_collinear_crosses_are_a_valid_survey(data, tmp_path):
                                np.sort(xyt[row, 0] - xyt[row, 0].min()), atol=0.02)
 
 
+@pytest.mark.slow
 def test_collinear_known_crosses_still_calibrate(data, tmp_path):
     """calib ceiling with the known crosses of one row only: rotations in place still fix the
     mount and the tilt; the result is right."""
@@ -596,6 +601,7 @@ def _check_interrupted(code, err, folder: Path, outputs, sig=signal.SIGTERM):
 INTERRUPTS = []  # (what, the line the user saw), for the docs table
 
 
+@pytest.mark.slow
 def test_sigint_to_survey_detect_with_workers(tmp_path):
     """Ctrl-C (SIGINT to the whole process group) while two worker processes detect."""
     d = tmp_path / "images"
@@ -610,6 +616,7 @@ def test_sigint_to_survey_detect_with_workers(tmp_path):
                        _check_interrupted(code, err, d, ["det.csv"], signal.SIGINT)))
 
 
+@pytest.mark.slow
 def test_sigterm_to_survey_simulate(tmp_path):
     out = tmp_path / "sim"
     images = out / "drive" / "images"

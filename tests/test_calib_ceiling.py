@@ -37,6 +37,7 @@ def with_intrinsics():
     return runs
 
 
+@pytest.mark.slow
 def test_accuracy_with_intrinsics_over_seeds(with_intrinsics):
     for sim, cal in with_intrinsics:
         cam = sim.camera
@@ -61,6 +62,7 @@ def test_sigmas_match_the_actual_errors(with_intrinsics):
     assert np.max(np.abs(z)) < 4.5
 
 
+@pytest.mark.slow
 def test_without_intrinsics_only_k_and_the_effective_mount():
     for seed, mirrored in ((10, False), (11, True)):
         sim = simulate_bay(seed, mirrored, lens="pinhole")
@@ -78,6 +80,7 @@ def test_without_intrinsics_only_k_and_the_effective_mount():
         assert calib.h_m is None and calib.f_px is None
 
 
+@pytest.mark.slow
 def test_calib_yaml_says_null_and_why(tmp_path):
     sim = simulate_bay(12, lens="pinhole")
     cam, known = sim.camera, sim.known_map
@@ -94,6 +97,7 @@ def test_calib_yaml_says_null_and_why(tmp_path):
     assert np.max(np.abs(q1 - q0)) < 0.5
 
 
+@pytest.mark.slow
 def test_no_rotation_in_place_leaves_the_mount_offset_undetermined():
     sim = simulate_bay(13, path="line")
     cam = sim.camera
@@ -107,6 +111,7 @@ def test_no_rotation_in_place_leaves_the_mount_offset_undetermined():
     assert abs(cal.k_px_per_m / cam.k_px_per_m - 1) < 5e-4
 
 
+@pytest.mark.slow
 def test_two_ceiling_heights_separate_f_h_and_the_principal_point():
     sim = simulate_bay(15, two_heights=True)
     cal = calibrate_ceiling(sim.drive, sim.known_map, sim.detections, image_size=(640, 480))
@@ -119,6 +124,7 @@ def test_two_ceiling_heights_separate_f_h_and_the_principal_point():
     assert all(abs(err / sig) < 4.5 for err, sig in e.values())
 
 
+@pytest.mark.slow
 def test_check_tells_a_good_calibration_from_a_bad_one():
     sim = simulate_bay(14)
     drive, known, det = sim.drive, sim.known_map, sim.detections
@@ -155,6 +161,7 @@ def write_files(folder: Path, seed: int = 20):
     return cam
 
 
+@pytest.mark.slow
 def test_cli_ceiling_then_check(tmp_path):
     cam = write_files(tmp_path)
     d = str(tmp_path)
@@ -182,6 +189,7 @@ def test_cli_ceiling_then_check(tmp_path):
     assert "reprojection RMS" in r.output and "NEES" in r.output
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("change, expect", [
     (lambda d: ["--image-size", "640by480"], "--image-size"),
     (lambda d: ["--map", f"{d}/missing.yaml"], "missing.yaml"),
@@ -212,6 +220,7 @@ def test_cli_drive_without_odometry_is_one_line(tmp_path):
     assert r.exit_code == 2 and "odometry" in r.output and r.output.count("\n") == 1
 
 
+@pytest.mark.slow
 def test_cli_without_detections_runs_the_detector_or_asks_for_them(tmp_path):
     # the placeholder images hold no crosses: the detector (when it exists) finds none
     write_files(tmp_path, seed=23)

@@ -12,6 +12,7 @@ from cli.calib_cmd import main as calib_main
 from cli.survey_cmd import main as survey_main
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mirrored", [True])
 def test_calib_ceiling_on_a_rendered_bay(tmp_path, mirrored):
     scn = build_scenario("bay", seed=4, fps=5.0, mirrored=mirrored)

@@ -70,6 +70,7 @@ def real_detections():
     return detect_images(REAL_IMAGES, REAL_BOARD, jobs=2, progress=False)
 
 
+@pytest.mark.slow
 def test_real_circle_grid_found_in_all_25_images_where_its_author_found_it(real_detections):
     assert real_detections.failed == [] and len(real_detections.paths) == 25
     assert real_detections.image_size == (640, 512)
@@ -136,6 +137,7 @@ def _fit_sim(board_kind, cols, rows, spacing, n, seed, **pose):
     return result, found
 
 
+@pytest.mark.slow
 def test_simulated_circle_grid_recovers_the_opencv8_truth():
     result, found = _fit_sim("acircles", 4, 11, 0.02, 20, seed=1, distance_m=(0.4, 0.6),
                              max_tilt_deg=30)
@@ -148,6 +150,7 @@ def test_simulated_circle_grid_recovers_the_opencv8_truth():
     assert result.rms_px < 0.05
 
 
+@pytest.mark.slow
 def test_simulated_chessboard_corners_and_fit():
     """findChessboardCornersSB is about 0.03-0.1 px off the truth on these renders (worse when
     squares are foreshortened), so the fit is checked more loosely than the circle grid."""
@@ -206,6 +209,7 @@ def test_write_is_atomic_and_refuses_to_overwrite(tmp_path, real_detections):
     np.testing.assert_allclose(back.intrinsics()[1], result.intrinsics)
 
 
+@pytest.mark.slow
 def test_report_files(tmp_path, real_detections):
     result = fit_intrinsics(real_detections.corners_px, REAL_BOARD, (640, 512), "opencv5",
                             uncertainty_distance_m=np.inf, uncertainty_grid_n=(8, 7),
@@ -229,6 +233,7 @@ def test_report_files(tmp_path, real_detections):
 
 
 # ------------------------------------------------------------------------------------------ CLI
+@pytest.mark.slow
 def test_cli_calibrates_real_images_lists_failures_and_guards_outputs(tmp_path):
     imgs = tmp_path / "imgs"
     imgs.mkdir()
@@ -251,6 +256,7 @@ def test_cli_calibrates_real_images_lists_failures_and_guards_outputs(tmp_path):
     assert runner.invoke(calib_main, args + ["--force"]).exit_code == 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("extra, message", [
     (["--images", "/nonexistent/*.png"], "no file matches"),
     (["--images", str(DATA / "right0[1-2].jpg")], "need at least 3"),

@@ -17,6 +17,7 @@ def demo(demo_run):
     return demo_run
 
 
+@pytest.mark.slow
 def test_demo_calibrates_surveys_and_localizes_to_millimetres(demo):
     out, res = demo
     assert abs(float(res.value("k = f/h error").split()[0])) < 0.05  # percent
@@ -30,6 +31,7 @@ def test_demo_calibrates_surveys_and_localizes_to_millimetres(demo):
     assert 1.5 < float(res.value("NEES mean (3 = honest)")) < 5.0
 
 
+@pytest.mark.slow
 def test_localize_command_writes_poses_that_match_the_demo(demo, tmp_path):
     out, _ = demo
     args = ["--drive", str(out / "run-drive"), "--calib", str(out / "calib.yaml"), "--map",
@@ -46,6 +48,7 @@ def test_localize_command_writes_poses_that_match_the_demo(demo, tmp_path):
     assert r.exit_code == 2 and "--force" in r.output and "Traceback" not in r.output
 
 
+@pytest.mark.slow
 def test_localize_bad_map_is_one_line_error(demo, tmp_path):
     out, _ = demo
     bad = tmp_path / "map.yaml"
@@ -61,6 +64,7 @@ def test_localize_bad_map_is_one_line_error(demo, tmp_path):
     assert not (tmp_path / "p.csv").exists()
 
 
+@pytest.mark.slow
 def test_console_scripts_show_help():
     for mod in ("cli.localize_cmd", "cli.survey_cmd", "cli.calib_cmd"):
         r = subprocess.run([sys.executable, "-m", mod, "--help"], capture_output=True, text=True)

@@ -6,6 +6,7 @@ import pytest
 from cli.demo import run_demo
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [2, 3])
 def test_survey_with_a_calibrated_camera_over_seeds(seed, tmp_path):
     res = run_demo(tmp_path, seed=seed)

@@ -37,6 +37,7 @@ def _run(rng, cams, n_frames, polarity="dark", config_polarity=None, give_camera
                 recall=n_found / max(n_true, 1), fp=n_false, partial=n_part, n=n_true, err=e)
 
 
+@pytest.mark.slow
 def test_accuracy_clean_ish_with_distractors():
     """Noise 2 grey levels, blur 0.8 px, vignetting, tile grid, lights, fixtures, cables, a lens."""
     rng, cams = _cams(10)
@@ -48,6 +49,7 @@ def test_accuracy_clean_ish_with_distractors():
     assert r["ang"] < 0.1
 
 
+@pytest.mark.slow
 def test_bright_polarity_and_auto():
     rng, cams = _cams(11)
     r = _run(rng, cams, 8, polarity="bright", n_touching=1)
@@ -57,6 +59,7 @@ def test_bright_polarity_and_auto():
     assert r["recall"] >= 0.95 and r["fp"] == 0 and r["rms"] < 0.05
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kw", [dict(noise_sigma=4.0, blur_px=1.2), dict(jpeg_quality=85),
                                 dict(blur_px=0.5, noise_sigma=1.0, vignetting=0.35)])
 def test_conditions(kw):
@@ -66,12 +69,14 @@ def test_conditions(kw):
     assert r["rms"] < 0.08 and r["ang"] < 0.2
 
 
+@pytest.mark.slow
 def test_mirrored_and_tilted_camera():
     rng, cams = _cams(14, mirrored=True, tilt_deg=2.0)
     r = _run(rng, cams, 6, distractors=False)
     assert r["recall"] >= 0.97 and r["rms"] < 0.05 and r["ang"] < 0.1
 
 
+@pytest.mark.slow
 def test_calibration_removes_the_lens_bias():
     """Without the camera the fit is in raw pixels: biased at the image edges by the lens."""
     rng, cams = _cams(15, n=1)
@@ -84,6 +89,7 @@ def test_calibration_removes_the_lens_bias():
     assert without["rms"] > 3 * with_cam["rms"]
 
 
+@pytest.mark.slow
 def test_rejects_distractors_only():
     """Tile grid, lights, fixtures and cables, no crosses: nothing is reported (both polarities)."""
     rng, cams = _cams(16)
@@ -101,12 +107,14 @@ def test_rejects_distractors_only():
     assert n_det == 0
 
 
+@pytest.mark.slow
 def test_touching_lights_and_cables():
     rng, cams = _cams(17)
     r = _run(rng, cams, 8, n_touching=3)
     assert r["recall"] >= 0.93 and r["fp"] == 0 and r["rms"] < 0.06
 
 
+@pytest.mark.slow
 def test_border_crosses_not_reported():
     rng, cams = _cams(18)
     r = _run(rng, cams, 8, distractors=False, near_border=2)
@@ -136,6 +144,7 @@ def test_detections_fields_and_input_checks():
     assert cfg.width_px[0] < 0.04 * cams[0].focal_px / 2.5 < cfg.width_px[1]
 
 
+@pytest.mark.slow
 def test_sigma_px_is_calibrated():
     """The reported sigma_px is the right order of magnitude for the actual centre error."""
     rng, cams = _cams(20)
@@ -234,6 +243,7 @@ def test_small_cross_near_the_size_limit(length_px, polarity):
         _assert_found(det, q, theta, 0.06)
 
 
+@pytest.mark.slow
 def test_bright_crosses_touching_lights_and_cables():
     """Random frames with 3 lights and 3 cables forced onto crosses, bright polarity."""
     rng, cams = _cams(21)
@@ -276,6 +286,7 @@ def _exact_cross_image(size, crosses, bg=200.0, fg=40.0, blur_px=0.8, ss=16):
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("L, W", [(30.0, 3.6), (60.0, 12.0)])
 def test_centres_are_unbiased_on_an_independent_render(L, W):
     """Thin (3.6 px arms) and ordinary crosses in an exact area-sampled render, default settings,

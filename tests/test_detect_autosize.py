@@ -27,6 +27,7 @@ def _score(frames, cfg, cam):
     return n_found / n_true, n_false
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed, polarity", [(1, "dark"), (2, "bright")])
 def test_sizes_measured_on_the_drive_find_what_the_calibrated_sizes_find(seed, polarity):
     """Sized on 12 of 16 frames: the polarity found, ranges about the true crosses' (0.20 m by
@@ -67,6 +68,7 @@ class _Frames:
         return self.images[i]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("W", [27.0, 4.8])  # arms 0.45 and 0.08 of the length
 def test_crosses_outside_the_default_shapes_are_measured_by_the_wide_search(W):
     """Fat and thin crosses (independent exact renders, noise 2 grey levels) that the defaults'

@@ -136,6 +136,7 @@ def _reference_search(mask, top, a_lo, a_hi, side_lo, side_hi, min_depth, k_min,
     return np.array(out).reshape(-1, 5), n_split
 
 
+@pytest.mark.slow
 def test_candidate_search_matches_the_python_search(frames):
     """candidate_search (blobs, lone crosses, splits) gives the Python search's estimates, in its
     order; split_estimates gives the OpenCV split's on every split blob."""

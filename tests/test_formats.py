@@ -869,6 +869,7 @@ def fuzz_dir(tmp_path_factory):
     return d
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("reader", [read_map, read_calib, read_detections, read_poses])
 @FUZZ
 @given(data=st.one_of(st.binary(max_size=300), csv_text.map(str.encode),
@@ -879,6 +880,7 @@ def test_fuzz_readers_raise_only_ceilnav_errors(fuzz_dir, reader, data):
     only_ceilnav_errors(lambda: reader(p))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=landmark_docs())
 def test_fuzz_map_documents(fuzz_dir, doc):
@@ -887,6 +889,7 @@ def test_fuzz_map_documents(fuzz_dir, doc):
     only_ceilnav_errors(lambda: read_map(p))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=mutated(VALID_MAP))
 def test_fuzz_map_mutations(fuzz_dir, doc):
@@ -895,6 +898,7 @@ def test_fuzz_map_mutations(fuzz_dir, doc):
     only_ceilnav_errors(lambda: read_map(p))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=mutated(yaml.safe_load(textwrap.dedent(CALIB_TEXT))))
 def test_fuzz_calib_mutations(fuzz_dir, doc):
@@ -903,6 +907,7 @@ def test_fuzz_calib_mutations(fuzz_dir, doc):
     only_ceilnav_errors(lambda: read_calib(p))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(doc=calib_docs())
 def test_fuzz_calib_documents(fuzz_dir, doc):
@@ -911,6 +916,7 @@ def test_fuzz_calib_documents(fuzz_dir, doc):
     only_ceilnav_errors(lambda: read_calib(p))
 
 
+@pytest.mark.slow
 @FUZZ
 @given(frames=st.one_of(csv_text, seeds.map(_frames_csv)),
     odometry=st.one_of(st.none(), csv_text, st.just("t,x,y,theta\n0,0,0,0\n1,1,1,1\n")),

@@ -78,6 +78,7 @@ def test_a_lens_colmap_lacks_is_refused():
         colmap_camera(cam)
 
 
+@pytest.mark.slow
 def test_export_command_on_the_demo_survey(demo_run, tmp_path):
     from click.testing import CliRunner
 

@@ -18,6 +18,7 @@ def relocalization(tmp_path_factory):
     return out, scn
 
 
+@pytest.mark.slow
 def test_localize_drive_runs_the_detector_and_meets_the_accuracy_targets(relocalization,
                                                                           tmp_path):
     out, scn = relocalization

@@ -15,6 +15,7 @@ pose_st = st.tuples(coord, coord, angle).map(np.array)
 k_st = st.floats(50, 2000, **finite)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(pose_st, pose_st, k_st)
 def test_seed_1_1_and_1_2_are_inverse(pose, marker, k):
@@ -35,6 +36,7 @@ def test_seed_1_2_matches_the_homogeneous_form():
         assert np.allclose(seed.image_from_world(pose, marker, k)[:2], xy)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(pose_st, st.tuples(st.floats(-400, 400, **finite), st.floats(-300, 300, **finite),
                           angle).map(np.array), k_st)
@@ -50,6 +52,7 @@ def test_seed_1_3_each_candidate_reproduces_the_observation(marker, obs, k):
     assert np.allclose(d, [0, np.pi / 2, np.pi, 3 * np.pi / 2], atol=1e-9)
 
 
+@pytest.mark.slow
 @settings(max_examples=300, deadline=None)
 @given(pose_st, st.floats(0.3, 2.0), st.floats(0, 2 * np.pi), angle, angle, k_st)
 def test_seed_1_4_recovers_the_pose_exactly_without_noise(pose, dist, bearing, t1, t2, k):

@@ -1,6 +1,7 @@
 """Pose from one and two crosses with unknown association, checked against the forward model."""
 
 import numpy as np
+import pytest
 from hypothesis import given, settings, strategies as st
 from scipy.stats import chi2
 
@@ -40,6 +41,7 @@ pose_st = st.tuples(st.floats(-20, 20, **finite), st.floats(-20, 20, **finite),
                     st.floats(-np.pi, np.pi, **finite)).map(np.array)
 
 
+@pytest.mark.slow
 @settings(max_examples=200)
 @given(pose_st, st.floats(-np.pi, np.pi, **finite), st.floats(0.1, 1.2, **finite))
 def test_one_cross_candidates_each_reproduce_the_observation(pose, theta_m, r):
@@ -55,6 +57,7 @@ def test_one_cross_candidates_each_reproduce_the_observation(pose, theta_m, r):
         assert abs(quarter_diff(th_c[0], th_t[0])) < 1e-6
 
 
+@pytest.mark.slow
 @settings(max_examples=200)
 @given(pose_st, st.integers(0, 2**31), st.floats(0.08, QUARTER / 2 - 0.08))
 def test_two_crosses_exact_without_noise(pose, seed, rel):
@@ -69,6 +72,7 @@ def test_two_crosses_exact_without_noise(pose, seed, rel):
     assert swapped.status == "ok" and swapped.hypotheses[0].assignment == (1, 0)
 
 
+@pytest.mark.slow
 @settings(max_examples=200)
 @given(pose_st, st.integers(0, 2**31), st.floats(0.08, QUARTER - 0.08))
 def test_two_crosses_with_noise_within_the_reported_covariance(pose, seed, rel):
@@ -117,6 +121,7 @@ def test_scale_check_rejects_a_wrong_pairing():
     assert pose_from_two_crosses(stretched, obs).status == "inconsistent"
 
 
+@pytest.mark.slow
 def test_refine_pose_from_many_crosses_is_consistent():
     rng = np.random.default_rng(8)
     nees = []

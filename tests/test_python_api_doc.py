@@ -1,6 +1,7 @@
 """docs/python-api.md is an example that is also a test: its python blocks run, in order, in one
 namespace, inside a demo output folder, and what they compute is checked against the truth."""
 
+import pytest
 import os
 import re
 from pathlib import Path
@@ -16,6 +17,7 @@ def python_blocks(text: str) -> list[str]:
     return re.findall(r"```python\n(.*?)```", text, flags=re.S)
 
 
+@pytest.mark.slow
 def test_every_python_block_of_the_api_page_runs_and_gives_the_truth(demo_run, capsys):
     out, _ = demo_run
     blocks = python_blocks(DOC.read_text())

@@ -26,6 +26,7 @@ def _clean(cam, scene, rng=None):
                         vignetting=0.0)
 
 
+@pytest.mark.slow
 def test_convex_coverage_is_exact_area():
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -63,6 +64,7 @@ def test_pinhole_cross_centroid_matches_project():
         assert w.sum() / 160.0 == pytest.approx((700 / 2.5) ** 2 * (2 * 0.2 * 0.04 - 0.04 ** 2), rel=1e-3)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mirrored,tilt", [(False, (0.0, 0.0)), (True, (0.02, -0.03))])
 def test_lens_tilt_mirror_centre_matches_project(mirrored, tilt):
     """Distorted, tilted, mirrored: the edge-fit centre (in the camera's undistorted ceiling space)

@@ -24,6 +24,7 @@ def test_scenarios_are_deterministic_and_stay_under_the_crosses(name):
         assert np.hypot(*(a.odometry[k, :2] - a.odometry[k - 1, :2])) < 0.2
 
 
+@pytest.mark.slow
 def test_simulate_writes_a_drive_the_localizer_follows(tmp_path):
     out = tmp_path / "bay"
     r = CliRunner().invoke(survey_main, ["simulate", "bay", str(out), "--fps", "1"])

@@ -63,6 +63,7 @@ def solved(request):
     return run(*request.param)
 
 
+@pytest.mark.slow
 def test_every_cross_found_once_and_no_false_ones(solved):
     cam, xyt, z, det, res = solved
     assert np.unique(np.round(z, 3)).size == 3  # three ceiling levels in view

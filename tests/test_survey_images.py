@@ -26,6 +26,7 @@ def building(tmp_path_factory):
     return out, scn
 
 
+@pytest.mark.slow
 def test_survey_solve_on_rendered_drive_finds_every_cross_within_3_mm(building, tmp_path):
     out, scn = building
     truth = scn.scene.crosses  # (M, 3)

@@ -105,6 +105,7 @@ def errors(cal) -> dict:
     return {n: p[n] - P_TRUE[n] for n in cal.estimated}
 
 
+@pytest.mark.slow
 def test_every_parameter_is_determined_and_near_the_truth(runs):
     for _, _, res in runs:
         cal = res.calibration
@@ -145,6 +146,7 @@ def straight_drive(seed=3):
     return (xyt, truth) + simulate(seed, truth, xyt)
 
 
+@pytest.mark.slow
 def test_a_drive_without_rotation_reports_the_mount_offset_not_observable():
     xyt, truth, odo, det = straight_drive()
     assert np.ptp(truth[:, 2]) == 0.0
@@ -158,6 +160,7 @@ def test_a_drive_without_rotation_reports_the_mount_offset_not_observable():
     assert "mount.theta" in cal.estimated  # the yaw needs translation, not rotation
 
 
+@pytest.mark.slow
 def test_cli_writes_the_refined_calibration(tmp_path):
     import cv2
 

@@ -82,6 +82,7 @@ def report(building):
     return root / "report", res.output, moved
 
 
+@pytest.mark.slow
 def test_report_writes_the_page_and_the_plots(report):
     out, text, _ = report
     for name in ("map.png", "residuals.png", "observations.png", "relocalization.png"):

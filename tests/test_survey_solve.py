@@ -108,6 +108,7 @@ def anchored_runs():
     return out
 
 
+@pytest.mark.slow
 def test_anchored_map_is_accurate_in_the_anchors_frame(anchored_runs):
     for xyt, det, res in anchored_runs:
         assert_correct_map(res, xyt, det)
@@ -139,6 +140,7 @@ def aligned_errors(res, xyt, det):
     return e, T
 
 
+@pytest.mark.slow
 def test_without_anchors_the_gauge_is_the_first_pose():
     xyt, truth, odo, det = building(3)
     res = solve(odo, det)
@@ -149,6 +151,7 @@ def test_without_anchors_the_gauge_is_the_first_pose():
     assert abs(T[2]) < np.radians(0.5)  # the gauge's rotation is small
 
 
+@pytest.mark.slow
 def test_false_detections_do_not_enter_the_map():
     xyt, truth, odo, det = building(4, false_rate=0.05, replace_fraction=0.05)
     assert np.mean(det.landmark < 0) > 0.05
@@ -180,6 +183,7 @@ def loop_drive(seed, bias_deg_per_m=0.1):
     return xyt, truth, odo, det, noise
 
 
+@pytest.mark.slow
 def test_loop_closure_after_heading_drift():
     xyt, truth, odo, det, noise = loop_drive(3)
     back = np.flatnonzero(np.hypot(*(truth[:, :2] - truth[0, :2]).T) < 0.05)[-1]
@@ -193,6 +197,7 @@ def test_loop_closure_after_heading_drift():
     assert rms_mm(e) <= 3.0 and rms_deg(e) <= 0.1
 
 
+@pytest.mark.slow
 def test_extending_an_existing_map():
     xyt, truth, odo, det = building(5)
     old = np.flatnonzero(xyt[:, 0] < 5.5)
@@ -236,6 +241,7 @@ def test_detection_jacobians_match_finite_differences():
         np.testing.assert_allclose(Jl[:, :, c], num, rtol=1e-4, atol=1e-3)
 
 
+@pytest.mark.slow
 def test_schur_covariances_equal_the_direct_inverse():
     xyt, truth, odo, det = building(6)
     sl = slice(0, 400)
@@ -287,6 +293,7 @@ def test_reduced_schur_with_a_height_block_equals_selected_inverse_columns():
     assert np.all(lc[2:, 3, :] == 0) and np.all(lc[:2, 3, 3] > 0)
 
 
+@pytest.mark.slow
 def test_cli_writes_map_poses_and_report(tmp_path):
     import cv2
 
