@@ -53,6 +53,7 @@ def test_accuracy_with_intrinsics_over_seeds(with_intrinsics):
         assert abs(cal.sigma_px / SIGMA_PX - 1) < 0.15  # the noise, estimated from residuals
 
 
+@pytest.mark.slow
 def test_sigmas_match_the_actual_errors(with_intrinsics):
     z = np.array([err / sig for sim, cal in with_intrinsics
                   for err, sig in errors(cal, sim).values()])

@@ -159,6 +159,7 @@ def test_candidate_search_matches_the_python_search(frames):
     assert n_split >= 5 and n_parts >= 5  # the frames do exercise the split
 
 
+@pytest.mark.slow
 def test_dark_markers_by_black_hat_equal_the_inverted_image(frames):
     """find_candidates on a dark-marker image (black-hat) is find_candidates on its inverse."""
     n, scales = 0, set()

@@ -76,6 +76,7 @@ def test_every_cross_found_once_and_no_false_ones(solved):
         assert len(np.unique(det.landmark[res.assoc == j])) == 1, f"cross {j} mixes crosses"
 
 
+@pytest.mark.slow
 def test_positions_orientations_and_heights_match_the_truth(solved):
     cam, xyt, z, det, res = solved
     m = len(res.landmark_n_obs)

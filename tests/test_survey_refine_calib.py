@@ -125,12 +125,14 @@ def test_every_parameter_is_determined_and_near_the_truth(runs):
         assert cal.passes[0]["rms_px"][1] < cal.passes[0]["rms_px"][0]
 
 
+@pytest.mark.slow
 def test_reported_sigmas_match_the_errors_over_seeds(runs):
     z = np.concatenate([[errors(res.calibration)[n] / res.calibration.sigmas[n]
                          for n in res.calibration.estimated] for _, _, res in runs])
     assert 0.5 <= np.sqrt(np.mean(z ** 2)) <= 2.0, z
 
 
+@pytest.mark.slow
 def test_map_is_within_the_survey_accuracy(runs):
     for xyt, det, res in runs:
         pos_mm, deg = map_errors(res, xyt, det)

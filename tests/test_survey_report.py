@@ -93,6 +93,7 @@ def test_report_writes_the_page_and_the_plots(report):
     assert "report.html" in text
 
 
+@pytest.mark.slow
 def test_relocalization_against_truth(report):
     _, text, _ = report
     m = re.search(r"relocalization: (\d+) frames, (\d+) ok, (\d+) ambiguous, (\d+) lost", text)
@@ -103,6 +104,7 @@ def test_relocalization_against_truth(report):
     assert rms_mm < 2.0 and max_mm < 6.0 and head_deg < 0.1
 
 
+@pytest.mark.slow
 def test_only_the_moved_cross_is_flagged(report):
     out, text, moved = report
     assert re.search(r"flagged crosses \(1\): (\S+) \(high_residual\)", text).group(1) == moved
@@ -112,6 +114,7 @@ def test_only_the_moved_cross_is_flagged(report):
     assert len(re.findall(r"<td>L\d{4}</td>", flagged_table)) == 1
 
 
+@pytest.mark.slow
 def test_html_is_self_contained(report):
     page = (report[0] / "report.html").read_text()
     srcs = re.findall(r'src\s*=\s*"([^"]*)"', page)
@@ -135,6 +138,7 @@ def test_flag_rules_keep_the_maps_own_flags():
     assert f == {"C": ["existing", "unseen"], "D": ["few_observations"]}
 
 
+@pytest.mark.slow
 def test_bad_inputs_are_one_line_errors(building, report, tmp_path):
     root, _ = building
     runner = CliRunner()

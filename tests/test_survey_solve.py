@@ -118,6 +118,7 @@ def test_anchored_map_is_accurate_in_the_anchors_frame(anchored_runs):
         assert res.rms_px < 1.5 * SIGMA_PX * np.sqrt(2)
 
 
+@pytest.mark.slow
 def test_covariances_match_the_errors_over_seeds(anchored_runs):
     nees = []
     for xyt, det, res in anchored_runs:
