@@ -476,7 +476,8 @@ def check_case(case: Case, r, d: Path, before: dict) -> str:
     return line
 
 
-SLOW_CASES = {"images-black", "survey-one-cross"}  # the detector over a drive; a whole survey
+# the detector over a drive, a whole survey, a whole calibration
+SLOW_CASES = {"images-black", "survey-one-cross", "ceiling-no-rotation"}
 
 
 @pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c.id in SLOW_CASES

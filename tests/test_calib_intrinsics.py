@@ -81,6 +81,7 @@ def test_real_circle_grid_found_in_all_25_images_where_its_author_found_it(real_
     assert np.max(np.abs(ours - ref)) < 0.1
 
 
+@pytest.mark.slow
 def test_real_opencv5_fit_agrees_with_an_independent_opencv_calibration(real_detections):
     """mrcal LENSMODEL_OPENCV5 == OpenCV's default 5-coefficient model (k1 k2 p1 p2 k3, free
     fx, fy, cx, cy): same model, same corners, two solvers."""
@@ -97,6 +98,7 @@ def test_real_opencv5_fit_agrees_with_an_independent_opencv_calibration(real_det
     assert result.rms_px < 0.1 and result.n_points == 1100
 
 
+@pytest.mark.slow
 def test_real_splined_model_fits_at_least_as_well(real_detections):
     result = fit_intrinsics(real_detections.corners_px, REAL_BOARD, real_detections.image_size,
                             "splined", uncertainty_distance_m=3.0, uncertainty_grid_n=(8, 7))
@@ -106,6 +108,7 @@ def test_real_splined_model_fits_at_least_as_well(real_detections):
     assert np.all(np.isfinite(result.uncertainty.stdev_px))
 
 
+@pytest.mark.slow
 def test_real_fit_rejects_gross_outliers_and_takes_partial_views(real_detections):
     """Corrupted points are flagged as outliers; unseen points (NaN, as charuco gives) are skipped."""
     rng = np.random.default_rng(7)
@@ -196,6 +199,7 @@ def test_too_few_usable_images_is_a_clear_error(tmp_path):
         calibrate_intrinsics(REAL_IMAGES[:2] + [str(blank)], REAL_BOARD, jobs=1, progress=False)
 
 
+@pytest.mark.slow
 def test_write_is_atomic_and_refuses_to_overwrite(tmp_path, real_detections):
     result = fit_intrinsics(real_detections.corners_px[:5], REAL_BOARD, (640, 512), "opencv4",
                             uncertainty_distance_m=None)

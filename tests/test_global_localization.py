@@ -29,7 +29,7 @@ def kidnapped_views(rng, xyt, n_views, n_det=3):
     return out
 
 
-@pytest.mark.parametrize("n_map", [1000, 10000])
+@pytest.mark.parametrize("n_map", [1000, pytest.param(10000, marks=pytest.mark.slow)])
 def test_finds_the_true_pose_from_three_detections(n_map):
     rng = np.random.default_rng(n_map)
     xyt = map_for_area(rng, n_map, density=0.8)
