@@ -57,7 +57,8 @@ class Numbers(click.ParamType):
 
 @click.group(name="ceilnav-export",
              help="Convert ceilnav files to and from other tools' formats: ROS camera_info, "
-                  "TUM trajectories (evo), CSV and GeoJSON maps.")
+                  "TUM trajectories (evo), CSV and GeoJSON maps, COLMAP models, MCAP files "
+                  "for Foxglove.")
 @click.version_option(package_name="ceilnav")
 def main():
     pass
@@ -191,8 +192,10 @@ def geojson_cmd(map_path, output, force):
 
 
 from cli.export_colmap_cmd import colmap_cmd  # noqa: E402  (its own file)
+from cli.export_mcap_cmd import mcap_cmd  # noqa: E402  (its own file)
 
 main.add_command(colmap_cmd)
+main.add_command(mcap_cmd)
 
 if __name__ == "__main__":
     main()

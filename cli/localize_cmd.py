@@ -34,11 +34,14 @@ from cli.common import detect_with_progress, force_option, user_errors
               help="Detector settings (sample_configs/detector.yaml), when detecting.")
 @click.option("--sigma-px", type=float, help="Detection centre sigma in pixels (overrides config).")
 @click.option("--print-config", is_flag=True, help="Print the effective settings and exit.")
+@click.option("--mcap", "mcap_path", type=click.Path(path_type=Path),
+              help="Also write the poses, map, detections and status as an MCAP file "
+                   "(ROS 2 messages; Foxglove opens it).")
 @force_option
 @click.version_option(package_name="ceilnav")
 @user_errors
 def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
-         sigma_px, print_config, force):
+         sigma_px, print_config, mcap_path, force):
     config = read_localizer_config(config_path) if config_path else None
     config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
     if print_config:
@@ -49,6 +52,8 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     if missing:
         raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)  # fail before the work, not after
+    if mcap_path:
+        check_writable(mcap_path, force)
     drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
     if det_path is None:
         detections = detect_with_progress(drive, calib, detector_config)
@@ -60,13 +65,17 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     with tqdm(total=len(drive), desc="localize", unit="frame", disable=None) as bar:
         result = localize_drive(drive, calib, lmap, detections, config, bar.update)
     write_poses(output, result.poses, force=force)
+    if mcap_path:
+        from ceilnav.interop.mcap_out import write_results_mcap
+
+        write_results_mcap(mcap_path, lmap, result.poses, detections, calib.camera, force=force)
     c = result.counts
     ok = result.poses.status.count("ok")
     sig = np.sqrt(result.poses.cov[:, 0, 0] + result.poses.cov[:, 1, 1])
     med = np.nanmedian(sig) if ok else float("nan")
     click.echo(f"{len(drive)} frames: {c['ok']} ok, {c['ambiguous']} ambiguous, {c['lost']} lost; "
                f"{result.relocalizations} relocalizations; median position sigma "
-               f"{1e3 * med:.2f} mm -> {output}")
+               f"{1e3 * med:.2f} mm -> {output}" + (f", {mcap_path}" if mcap_path else ""))
 
 
 if __name__ == "__main__":

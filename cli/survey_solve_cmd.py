@@ -50,6 +50,9 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @click.option("--poses", "poses_path", type=click.Path(path_type=Path),
               help="Also write the solved robot poses (poses.csv).")
 @click.option("--pose-covariances", is_flag=True, help="With --poses: fill the covariance columns.")
+@click.option("--mcap", "mcap_path", type=click.Path(path_type=Path),
+              help="Also write the map, poses, detections and status as an MCAP file (ROS 2 "
+                   "messages; Foxglove opens it).")
 @click.option("--report", "report_dir", type=click.Path(path_type=Path),
               help="Folder for summary.txt, landmarks.csv and map.png.")
 @click.option("--sigma-px", type=_pos, default=0.3, show_default=True,
@@ -88,7 +91,7 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
                                                                   "output"])
 def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, existing_path,
           refine_existing, refine_calib, calib_out, output, poses_path, pose_covariances,
-          report_dir, sigma_px,
+          report_dir, mcap_path, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
           anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
@@ -108,6 +111,8 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         check_writable(calib_out, force)
     if poses_path:
         check_writable(poses_path, force)
+    if mcap_path:
+        check_writable(mcap_path, force)
     rad = np.radians
     opts = SurveyOptions(
         sigma_px=sigma_px, sigma_theta=float(rad(sigma_theta_deg)),
@@ -154,6 +159,11 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         write_poses(poses_path, result.poses, force=force)
     if report_dir:
         write_report(report_dir, result, force=force)
+    if mcap_path:
+        from ceilnav.interop.mcap_out import write_results_mcap
+
+        write_results_mcap(mcap_path, result.map, result.poses, detections, calib.camera,
+                           force=force)
     if calib_out:
         from ceilnav.formats import write_calib
         from survey.solve.refine_calib import to_calibration
@@ -162,7 +172,8 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
     click.echo(result.summary())
     click.echo(f"map: {output}" + (f"; poses: {poses_path}" if poses_path else "")
                + (f"; calibration: {calib_out}" if calib_out else "")
-               + (f"; report: {report_dir}/" if report_dir else ""))
+               + (f"; report: {report_dir}/" if report_dir else "")
+               + (f"; mcap: {mcap_path}" if mcap_path else ""))
 
 
 def check_survey_input(drive, detections, det_path=None) -> None:

@@ -4,6 +4,8 @@
 - ``tum``: poses as a TUM trajectory (``timestamp tx ty tz qx qy qz qw``), for evo.
 - ``map_csv``: the map as a CSV table (``id,x,y,theta,z,cov_xx,...``), for spreadsheets.
 - ``geojson``: the map as a GeoJSON FeatureCollection of Points, for floor-plan tools.
+- ``mcap_out`` (with ``ros_messages``): map, poses, detections and status as an MCAP file of
+  ROS 2 messages, for Foxglove and ``ros2 bag``.
 
 Each reader validates like ``ceilnav.formats`` (a one-line ``FormatError`` naming the file and the
 key or line); each writer is atomic and refuses to overwrite without ``force=True``.
@@ -19,6 +21,7 @@ Example:
 
 from ceilnav.interop.geojson import map_to_geojson, write_geojson
 from ceilnav.interop.map_csv import map_csv_text, read_map_csv, write_map_csv
+from ceilnav.interop.mcap_out import write_results_mcap
 from ceilnav.interop.ros_camera_info import (calib_to_camera_info, camera_info_text,
                                              camera_info_to_camera, read_camera_info,
                                              write_camera_info)
@@ -30,4 +33,5 @@ __all__ = [
     "calib_to_camera_info", "camera_info_text", "camera_info_to_camera", "read_camera_info",
     "write_camera_info",
     "read_tum", "tum_text", "write_tum",
+    "write_results_mcap",
 ]
