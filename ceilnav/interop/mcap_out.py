@@ -3,7 +3,7 @@
 ``write_results_mcap`` writes, each with its ROS 2 message definition embedded as the channel's
 schema (encoding ``ros2msg``: the type's ``.msg`` text and, after ``====...`` / ``MSG: pkg/Name``
 separators, every type it uses, generated from rosbags' ROS 2 Jazzy type store), messages
-encoded as CDR, profile ``ros2``:
+serialized to CDR by rosbags, profile ``ros2``:
 
 =======================  ==========================================  =========  ===============
 topic                    type                                        frame      when
@@ -69,15 +69,13 @@ LEVELS = {"ok": rm.OK, "ambiguous": rm.WARN, "lost": rm.ERROR}
 
 
 @lru_cache(maxsize=None)
-def ros2_msgdef(typename: str) -> str:
+def ros2msg_text(typename: str) -> str:
     """The concatenated ROS 2 ``.msg`` definition of a type and every type it uses.
 
     Generated from rosbags' ROS 2 Jazzy store; the wire layout of the types written here is
     the same in Humble, Iron and Jazzy (tests/test_interop_mcap.py compares them).
     """
-    from rosbags.typesys import Stores, get_typestore
-
-    text, _ = get_typestore(Stores.ROS2_JAZZY).generate_msgdef(typename, ros_version=2)
+    text, _ = _typestore().generate_msgdef(typename, ros_version=2)
     return text
 
 
@@ -183,29 +181,89 @@ def status_message(t: float, status: str, xyt, cov3, n_detections: int | None) -
 
 
 class _Out:
-    """An mcap_ros2 writer that registers each topic's schema on first use and counts."""
+    """An MCAP writer (profile ros2) that registers each topic's schema and channel on first
+    use, serializes messages to CDR with rosbags' generated serializers, and counts."""
 
     def __init__(self, stream):
-        from mcap.writer import CompressionType
-        from mcap_ros2.writer import Writer
+        from mcap.writer import CompressionType, Writer
 
         self.writer = Writer(stream, compression=CompressionType.LZ4)
-        self.writer.add_metadata("ceilnav", {"map_frame": MAP_FRAME, "robot_frame": ROBOT_FRAME,
-                                             "generator": _generator()})
-        self.schemas: dict[str, object] = {}
+        self.writer.start(profile="ros2", library=_generator())
+        self.writer.add_metadata("ceilnav", {"map_frame": MAP_FRAME, "robot_frame": ROBOT_FRAME})
+        self.store = _typestore()
+        self.channels: dict[str, int] = {}
         self.counts: dict[str, int] = {}
 
     def write(self, topic: str, t: float, message: dict) -> None:
         typename = TYPES[topic]
-        if typename not in self.schemas:
-            self.schemas[typename] = self.writer.register_msgdef(typename, ros2_msgdef(typename))
+        if topic not in self.channels:
+            schema = self.writer.register_schema(typename, "ros2msg",
+                                                 ros2msg_text(typename).encode())
+            self.channels[topic] = self.writer.register_channel(topic, "cdr", schema)
+        data = self.store.serialize_cdr(_to_message(self.store, typename, message), typename)
         ns = rm.stamp_ns(t)
-        self.writer.write_message(topic, self.schemas[typename], message, log_time=ns,
-                                  publish_time=ns, sequence=self.counts.get(topic, 0))
+        self.writer.add_message(self.channels[topic], log_time=ns, data=bytes(data),
+                                publish_time=ns, sequence=self.counts.get(topic, 0))
         self.counts[topic] = self.counts.get(topic, 0) + 1
 
     def finish(self) -> None:
         self.writer.finish()
+
+
+def _to_message(store, typename: str, value):
+    """A rosbags message object of ``typename`` from a dict of its fields (recursively;
+    primitive arrays become numpy arrays of the field's type, as rosbags serializes them)."""
+    cls, plan = _plan(store, typename)
+    kwargs = {}
+    for name, how, sub in plan:
+        v = value[name]
+        if how == _AS_IS:
+            kwargs[name] = v
+        elif how == _MESSAGE:
+            kwargs[name] = _to_message(store, sub, v)
+        elif how == _MESSAGES:
+            kwargs[name] = [_to_message(store, sub, e) for e in v]
+        elif how == _STRINGS:
+            kwargs[name] = list(v)
+        else:  # _NUMBERS
+            kwargs[name] = np.asarray(bytearray(v) if isinstance(v, bytes) else v, dtype=sub)
+    return cls(**kwargs)
+
+
+_AS_IS, _MESSAGE, _MESSAGES, _STRINGS, _NUMBERS = range(5)
+
+
+@lru_cache(maxsize=None)
+def _plan(store, typename: str):
+    """(class, [(field, how, message type or numpy dtype)]) of a type, from its field defs."""
+    plan = []
+    for name, (kind, desc) in store.fielddefs[typename][1]:
+        if kind.name == "NAME":
+            plan.append((name, _MESSAGE, desc))
+        elif kind.name == "BASE":
+            plan.append((name, _AS_IS, None))
+        else:  # ARRAY or SEQUENCE of (kind, desc)
+            (ekind, edesc), _ = desc
+            if ekind.name == "NAME":
+                plan.append((name, _MESSAGES, edesc))
+            elif edesc[0] == "string":
+                plan.append((name, _STRINGS, None))
+            else:
+                plan.append((name, _NUMBERS, _NUMPY[edesc[0]]))
+    return store.types[typename], plan
+
+
+_NUMPY = {"bool": np.bool_, "byte": np.uint8, "char": np.uint8, "uint8": np.uint8,
+          "int8": np.int8, "int16": np.int16, "uint16": np.uint16, "int32": np.int32,
+          "uint32": np.uint32, "int64": np.int64, "uint64": np.uint64, "float32": np.float32,
+          "float64": np.float64}
+
+
+@lru_cache(maxsize=1)
+def _typestore():
+    from rosbags.typesys import Stores, get_typestore
+
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _generator() -> str:
