@@ -316,10 +316,14 @@ def test_survey_solve_writes_the_mcap_of_its_map(demo_run, tmp_path):
 
     out, _ = demo_run
     drive = out / "survey-drive"
-    r = CliRunner().invoke(survey_main, [
-        "solve", "--drive", str(drive), "--calib", str(out / "calib.yaml"), "--detections",
-        str(drive / "detections.csv"), "-o", str(tmp_path / "map.yaml"), "--poses",
-        str(tmp_path / "poses.csv"), "--pose-covariances", "--mcap", str(tmp_path / "s.mcap")])
+    args = ["solve", "--drive", str(drive), "--calib", str(out / "calib.yaml"), "--detections",
+            str(drive / "detections.csv"), "-o", str(tmp_path / "map.yaml"), "--poses",
+            str(tmp_path / "poses.csv"), "--pose-covariances", "--mcap", str(tmp_path / "s.mcap")]
+    (tmp_path / "s.mcap").write_bytes(b"mine")
+    r = CliRunner().invoke(survey_main, args)  # refused before the work: nothing is written
+    assert r.exit_code == 2 and "s.mcap" in r.output and "--force" in r.output
+    assert not (tmp_path / "map.yaml").exists() and (tmp_path / "s.mcap").read_bytes() == b"mine"
+    r = CliRunner().invoke(survey_main, args + ["--force"])
     assert r.exit_code == 0, r.output
     lmap, poses = read_map(tmp_path / "map.yaml"), read_poses(tmp_path / "poses.csv")
     msgs, _, _ = read_back(tmp_path / "s.mcap")
