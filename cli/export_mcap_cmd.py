@@ -29,7 +29,7 @@ _in = click.Path(path_type=Path)
 def mcap_cmd(map_path, poses_path, det_path, calib_path, arm_length, output, force):
     from ceilnav.formats import read_calib, read_detections, read_map, read_poses
     from ceilnav.formats.atomic import check_writable
-    from ceilnav.interop.mcap_out import write_results_mcap
+    from ceilnav.interop.mcap_out import check_mcap_times, write_results_mcap
 
     if det_path and not calib_path:
         raise click.UsageError("--detections needs --calib (pixels to the robot frame)")
@@ -38,6 +38,9 @@ def mcap_cmd(map_path, poses_path, det_path, calib_path, arm_length, output, for
     poses = read_poses(poses_path) if poses_path else None
     detections = read_detections(det_path) if det_path else None
     camera = read_calib(calib_path).camera if calib_path else None
+    for source, table in ((poses_path, poses), (det_path, detections)):
+        if table is not None:
+            check_mcap_times(table.t, source)
     summary = write_results_mcap(output, lmap, poses, detections, camera, force=force,
                                  arm_length_m=arm_length)
     click.echo(f"{summary.describe()} -> {output}")

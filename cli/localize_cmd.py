@@ -55,6 +55,10 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     if mcap_path:
         check_writable(mcap_path, force)
     drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
+    if mcap_path:
+        from ceilnav.interop.mcap_out import check_mcap_times
+
+        check_mcap_times(drive.frame_times, drive.folder / "frames.csv")
     if det_path is None:
         detections = detect_with_progress(drive, calib, detector_config)
     else:

@@ -125,6 +125,10 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         pose_covariances=bool(poses_path and pose_covariances),
         unseen_margin_px=unseen_margin_px, refine_calib=refine_calib)
     drive, calib = read_drive(drive_dir), read_calib(calib_path)
+    if mcap_path:
+        from ceilnav.interop.mcap_out import check_mcap_times
+
+        check_mcap_times(drive.frame_times, drive.folder / "frames.csv")
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
     if det_path:

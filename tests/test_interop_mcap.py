@@ -272,6 +272,13 @@ def test_export_refuses_to_overwrite_without_force(sim, tmp_path):
     r = CliRunner().invoke(export_main, ["mcap", "--map", str(f / "map.yaml"), "--detections",
                                          str(f / "detections.csv"), "-o", str(tmp_path / "d")])
     assert r.exit_code == 2 and "--calib" in r.output and not (tmp_path / "d").exists()
+    write_poses(tmp_path / "neg.csv", Poses([-0.5, 0.0], [[0, 0, 0], [0.1, 0, 0]], ["ok", "ok"],
+                                             np.full((2, 3, 3), np.nan)))
+    r = CliRunner().invoke(export_main, ["mcap", "--map", str(f / "map.yaml"), "--poses",
+                                         str(tmp_path / "neg.csv"), "-o", str(tmp_path / "n")])
+    assert r.exit_code == 2 and r.output.count("\n") == 1, r.output
+    assert "neg.csv: t: expected times from 0 s on" in r.output and "-0.5" in r.output
+    assert not (tmp_path / "n").exists()
     bad = tmp_path / "bad.yaml"
     bad.write_text("format: ceilnav.map\nversion: 7\nlandmarks: []\n")
     r = CliRunner().invoke(export_main, ["mcap", "--map", str(bad), "-o", str(tmp_path / "b")])

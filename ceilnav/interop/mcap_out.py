@@ -49,7 +49,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ceilnav.errors import CeilnavError
+from ceilnav.errors import CeilnavError, FormatError
 from ceilnav.formats.atomic import atomic_write_bytes, check_writable
 from ceilnav.interop import ros_messages as rm
 
@@ -106,10 +106,8 @@ def write_results_mcap(path, lmap=None, poses=None, detections=None, camera=None
                            "robot frame)")
     frame_t = (np.asarray(poses.t, float) if poses is not None else
                np.unique(detections.t) if detections is not None else np.zeros(0))
+    check_mcap_times(frame_t, path)
     t0 = float(frame_t[0]) if len(frame_t) else 0.0
-    if len(frame_t) and frame_t[0] < 0:
-        raise CeilnavError(f"{path}: frame time {frame_t[0]!r} s is before 0; MCAP log times "
-                           "are nanoseconds from 0")
     buf = io.BytesIO()
     out = _Out(buf)
     if lmap is not None:
@@ -145,6 +143,15 @@ def write_results_mcap(path, lmap=None, poses=None, detections=None, camera=None
     out.finish()
     atomic_write_bytes(path, buf.getvalue(), force=force)
     return McapSummary(path, out.counts)
+
+
+def check_mcap_times(t, source, key: str = "t") -> None:
+    """A FormatError naming ``source`` when a time (s) is before 0: MCAP log times are
+    unsigned nanoseconds. Commands call it on their input before the work."""
+    t = np.asarray(t, float).reshape(-1)
+    if len(t) and np.min(t) < 0:
+        raise FormatError(source, key, "times from 0 s on for an MCAP file (its log times are "
+                          "unsigned nanoseconds)", f"{float(np.min(t))!r}")
 
 
 def map_markers(lmap, t: float, arm_length_m: float = 0.2) -> dict:
