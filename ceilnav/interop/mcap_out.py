@@ -3,17 +3,13 @@
 ``write_results_mcap`` writes, each with its ROS 2 message definition embedded as the channel's
 schema (encoding ``ros2msg``: the type's ``.msg`` text and, after ``====...`` / ``MSG: pkg/Name``
 separators, every type it uses, generated from rosbags' ROS 2 Jazzy type store), messages
-serialized to CDR by rosbags, profile ``ros2``:
+serialized to CDR by rosbags, profile ``ros2`` (topic, type, frame_id, when)::
 
-=======================  ==========================================  =========  ===============
-topic                    type                                        frame      when
-=======================  ==========================================  =========  ===============
-``/ceilnav/map``         ``visualization_msgs/msg/MarkerArray``      map        once, first t
-``/ceilnav/pose``        ``geometry_msgs/msg/PoseWithCovarianceStamped``  map   each posed frame
-``/tf``                  ``tf2_msgs/msg/TFMessage`` (map -> base_link)  map     each posed frame
-``/ceilnav/detections``  ``visualization_msgs/msg/MarkerArray``      base_link  each frame
-``/ceilnav/status``      ``diagnostic_msgs/msg/DiagnosticArray``     (none)     each frame
-=======================  ==========================================  =========  ===============
+    /ceilnav/map         visualization_msgs/msg/MarkerArray            map        once, first t
+    /ceilnav/pose        geometry_msgs/msg/PoseWithCovarianceStamped   map        posed frames
+    /tf                  tf2_msgs/msg/TFMessage (map -> base_link)     map        posed frames
+    /ceilnav/detections  visualization_msgs/msg/MarkerArray            base_link  every frame
+    /ceilnav/status      diagnostic_msgs/msg/DiagnosticArray           (none)     every frame
 
 Stamps and MCAP log times are the frame's time ``t`` (poses.csv, frames.csv), to the
 nanosecond (``ceilnav.interop.ros_messages.stamp``). A posed frame is one whose status is ``ok``
@@ -91,14 +87,12 @@ class McapSummary:
 
 
 def write_results_mcap(path, lmap=None, poses=None, detections=None, camera=None, *,
-                       force: bool = False, arm_length_m: float = 0.2,
-                       detection_arm_m: float | None = None) -> McapSummary:
+                       force: bool = False, arm_length_m: float = 0.2) -> McapSummary:
     """Write a map (Map), poses (Poses) and detections (Detections) as an MCAP file.
 
     Any of them may be None. Detections need the camera (ceilnav.model.camera.Camera: pixels
     to the robot frame); their frames are the poses' times, or without poses the detections'
-    own distinct times. detection_arm_m: tip-to-tip length of a drawn detection (default
-    arm_length_m).
+    own distinct times. arm_length_m: tip-to-tip length of a drawn cross (m).
     """
     check_writable(path, force)
     if detections is not None and camera is None:
@@ -113,36 +107,38 @@ def write_results_mcap(path, lmap=None, poses=None, detections=None, camera=None
     if lmap is not None:
         out.write(TOPIC_MAP, t0, map_markers(lmap, t0, arm_length_m))
     rows = detections.group_by_frame(frame_t) if detections is not None else None
-    rays = None
     if detections is not None:
-        rays = camera.unproject(detections.uv, detections.theta) if len(detections) else None
-        centres = camera.ceiling_points(rays) if rays is not None else np.zeros((0, 2))
-    arm = arm_length_m if detection_arm_m is None else detection_arm_m
+        centres, phi = detections_in_robot_frame(camera, detections)
     for i, t in enumerate(frame_t):
         t = float(t)
-        if poses is not None:
-            s = poses.status[i]
-            if s != "lost":
-                xyt = poses.xyt[i]
-                out.write(TOPIC_TF, t, {"transforms": [
-                    rm.transform_stamped(t, xyt, MAP_FRAME, ROBOT_FRAME)]})
-                out.write(TOPIC_POSE, t,
-                          rm.pose_with_covariance_stamped(t, xyt, poses.cov[i], MAP_FRAME))
+        if poses is not None and poses.status[i] != "lost":
+            xyt = poses.xyt[i]
+            out.write(TOPIC_TF, t, {"transforms": [
+                rm.transform_stamped(t, xyt, MAP_FRAME, ROBOT_FRAME)]})
+            out.write(TOPIC_POSE, t,
+                      rm.pose_with_covariance_stamped(t, xyt, poses.cov[i], MAP_FRAME))
         if rows is not None:
             r = rows[i]
-            if len(r):
-                m = rm.marker(t, ROBOT_FRAME, "detections", 0, rm.LINE_LIST,
-                              rm.cross_segments(centres[r], rays.phi[r], arm), color=rm.GREEN)
-            else:
-                m = rm.marker(t, ROBOT_FRAME, "detections", 0, rm.LINE_LIST, action=rm.DELETE)
+            pts = rm.cross_segments(centres[r], phi[r], arm_length_m)
+            m = rm.marker(t, ROBOT_FRAME, "detections", 0, rm.LINE_LIST, pts, color=rm.GREEN,
+                          action=rm.ADD if len(r) else rm.DELETE)
             out.write(TOPIC_DETECTIONS, t, {"markers": [m]})
         if poses is not None:
-            n_det = None if rows is None else len(rows[i])
-            out.write(TOPIC_STATUS, t, status_message(t, poses.status[i], poses.xyt[i],
-                                                      poses.cov[i], n_det))
+            out.write(TOPIC_STATUS, t, status_message(
+                t, poses.status[i], poses.xyt[i], poses.cov[i],
+                None if rows is None else len(rows[i])))
     out.finish()
     atomic_write_bytes(path, buf.getvalue(), force=force)
     return McapSummary(path, out.counts)
+
+
+def detections_in_robot_frame(camera, detections) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 2) robot-frame centres at the ceiling depth h_m and (K,) arm angles (rad) of
+    detections: ``Camera.unproject`` then ``ceiling_points``."""
+    if len(detections) == 0:
+        return np.zeros((0, 2)), np.zeros(0)
+    rays = camera.unproject(detections.uv, detections.theta)
+    return camera.ceiling_points(rays), rays.phi
 
 
 def check_mcap_times(t, source, key: str = "t") -> None:
