@@ -64,7 +64,7 @@ _QUARTER = math.pi / 2
 @numba.njit(cache=True, error_model="numpy")
 def _bilinear(img, x, y):
     h, w = img.shape
-    if not (x == x):  # NaN: sample far outside (the border pixel, as the old remap did)
+    if not (x == x):  # NaN: sample far outside (the border pixel, as cv2.remap does)
         x = -10.0
     if not (y == y):
         y = -10.0

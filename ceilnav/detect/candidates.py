@@ -242,9 +242,9 @@ def _blobs(mask: np.ndarray, a_lo: float, side_lo: float, a_hi: float = np.inf,
 
     One compiled call (``_kernels.mask_blobs``): the mask's runs, labelled by union-find
     (8-connected), give each blob's box and pixels; then its distances (``_dist``) and
-    ``blob_estimate`` (ROI coordinates). Blobs in reverse raster order of their first pixel (the
-    order of the outer outlines of ``cv2.findContours``, used before: the same candidates in the
-    same order).
+    ``blob_estimate`` (ROI coordinates). Blobs in reverse raster order of their first pixel, the
+    order of the outer outlines of ``cv2.findContours`` (the specification's: the same candidates
+    in the same order).
     """
     mask = np.ascontiguousarray(mask, np.uint8)
     box, est, dmax, roi_flat, dt_flat, off = _k.mask_blobs(mask, float(a_lo), float(side_lo),
