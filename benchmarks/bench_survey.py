@@ -48,7 +48,7 @@ from survey.solve.align import _procrustes, _transform_xyt
 from survey.solve.ba import information_matrix, solve_graph, total_cost
 from survey.solve.graph import Graph
 from survey.solve.residuals import detection_residuals, odometry_residuals
-from survey.solve.solve import _marginals
+from survey.solve.marginals import marginal_blocks
 
 # undistorted and untilted, so that GTSAM's built-in factors express the same graph (gtsam_graph)
 CAM = Camera.pinhole(600.0, 320.0, 240.0, (640, 480), mount=Mount(0.1, 0.02, 0.3), h_m=2.5)
@@ -291,7 +291,7 @@ def run_size(n_frames, n_crosses, with_gtsam: bool, exact_max_frames: int = EXAC
     row.update(ba_s=time.perf_counter() - t0, ba_iterations=ba.iterations, cost=ba.cost)
     t0 = time.perf_counter()
     H, free = information_matrix(CAM, g, ba.poses, ba.landmarks)
-    _marginals(H, free, g.n_poses, g.n_landmarks, False)
+    marginal_blocks(H, free, g.n_poses, g.n_landmarks, False)
     row["cov_s"] = time.perf_counter() - t0
     tracemalloc.start()
     solve_graph(CAM, g, poses0, lms0)

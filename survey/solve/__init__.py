@@ -5,6 +5,8 @@ Public API: ``solve_survey`` (arrays in), ``solve_drive`` (ceilnav files in), ``
 """
 
 from survey.solve.drive import solve_drive
-from survey.solve.solve import SurveyOptions, SurveyResult, solve_survey
+from survey.solve.options import SurveyOptions
+from survey.solve.result import SurveyResult
+from survey.solve.solve import solve_survey
 
 __all__ = ["solve_drive", "solve_survey", "SurveyOptions", "SurveyResult"]

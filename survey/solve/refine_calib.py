@@ -297,27 +297,6 @@ def _rms_px(r, g: Graph) -> float:
     return float(np.sqrt(np.mean(np.sum(px ** 2, 1)))) if len(px) else float("nan")
 
 
-def refine_in_survey(first, final_fn, camera: Camera) -> RefinedCalibration:
-    """The two passes of ``survey solve --refine-calib`` (survey.solve.solve).
-
-    first: the SurveyResult solved with the given ``camera``. Pass 1 refines the calibration on
-    its graph; ``final_fn(camera1, names)`` re-runs the survey (association, verification: a
-    wrong calibration makes the verification drop good detections, and what it keeps is biased
-    toward that calibration) with the refined camera and returns the pass-2 RefinedCalibration
-    over the parameters pass 1 determined. The result reports against the given camera, with
-    the not-observable parameters of both passes.
-    """
-    m = first.graph.n_landmarks
-    one = refine_calibration(camera, first.graph, first.poses.xyt, first.map.xyt[:m], first.depth)
-    two = final_fn(one.camera, one.estimated)
-    sigmas = {n: None for n in SURVEY_NAMES}
-    sigmas.update(two.sigmas)
-    passes = [dict(detections=len(r.det_residuals), rms_px=r.rms_px,
-                   cost=(r.cost_before, r.cost_after)) for r in (one, two)]
-    return replace(two, start=camera, sigmas=sigmas, sigmas_start=one.sigmas_start,
-                   not_observable={**one.not_observable, **two.not_observable}, passes=passes)
-
-
 def to_calibration(given, ref: RefinedCalibration):
     """The ceilnav.formats.Calibration to write (``write_calib``) for a refined calibration.
 
