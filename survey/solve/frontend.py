@@ -102,35 +102,16 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
     pose (default odo[0]). progress(n) after runs of n frames.
 
     Everything that does not depend on the sequential state is computed once for the whole
-    drive (rays, ceiling points and their covariances, odometry increments and their noise, the
-    footprint). The sequential part runs compiled (survey.solve._frontend_kernels.run) and comes
-    back here only for the loop-closure attempts that need the GlobalLocalizer.
+    drive (``_prepare_drive``). The sequential part runs compiled
+    (survey.solve._frontend_kernels.run) and comes back here only for the loop-closure attempts
+    that need the GlobalLocalizer (``_loop_closure``).
     """
     opt = options
     n = len(frame_rows)
     K = len(theta)
     sigma_px, sigma_theta = np.asarray(sigma_px, float), np.asarray(sigma_theta, float)
-    rays = camera.unproject(uv, theta)  # every detection at once
-    obs = planar_obs(camera, rays, sigma_px, sigma_theta)
-    gate = chi2.ppf(1 - opt.gate_p, 3)
-    diameter = footprint_diameter(camera, camera.h_m)
-    reach = 0.5 * diameter + 0.2
-    # the map's pair index needs the footprint; every cross is at h_m here: computed once
-    glc = GlobalLocalizationConfig(max_hypotheses=4, max_pair_dist=diameter)
-    loc_gate = chi2.ppf(1 - glc.gate_p, 3)  # the localizer's inlier gate
-
-    # the drive, frame-ordered: detections rows[starts[f]:starts[f + 1]] of frame f
-    lens = np.array([len(r) for r in frame_rows], np.int64)
-    starts = np.zeros(n + 1, np.int64)
-    starts[1:] = np.cumsum(lens)
-    rows = (np.concatenate([np.asarray(r, np.int64) for r in frame_rows]) if n
-            else np.zeros(0, np.int64))  # (K,)
-    p = np.ascontiguousarray(obs.p[rows])  # (K, 2)
-    cov = np.ascontiguousarray(obs.cov_p[rows])  # (K, 2, 2)
-    phi = np.ascontiguousarray(obs.phi[rows])  # (K,)
-    var_phi = obs.sigma_phi[rows] ** 2 + _ANGLE_FLOOR2  # (K,)
-    deltas, Q, odometer = _odometry_steps(np.asarray(odo, float), noise, opt.odometry_inflate)
-
+    d = _prepare_drive(camera, frame_rows, uv, theta, sigma_px, sigma_theta,
+                       np.asarray(odo, float), noise, opt)
     # the incremental map (capacity: one cross per detection) and the sequential state
     xy, z4, th = np.zeros((K, 2)), np.zeros((K, 2)), np.zeros(K)
     cells, n_obs, seen = np.zeros((K, 2), np.int64), np.zeros(K, np.int64), np.zeros(K)
@@ -140,60 +121,120 @@ def associate(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
     poses = np.zeros((n, 3))
     pose = np.array(odo[0] if start_pose is None else start_pose, float)
     P = np.diag([1e-8, 1e-8, 1e-10])
-    matched_buf = np.zeros(max(int(lens.max(initial=0)), 1), np.int64)
+    matched_buf = np.zeros(max(int(d.lens.max(initial=0)), 1), np.int64)
     near_buf = np.zeros(max(K, 1), np.int64)
     loop = {"corr": None, "cache": {}}
     n_loops = 0
-    fixed = (reach, opt.recent_m, opt.map_sigma_m, opt.drift_per_m, gate, opt.forget, opt.cell_m)
-
+    fixed = (d.reach, opt.recent_m, opt.map_sigma_m, opt.drift_per_m, d.gate, opt.forget,
+             opt.cell_m)
+    frame = (d.starts, d.rows, d.p, d.cov, d.phi, d.var_phi)
     f = 0
     while f < n:
-        stop = _fk.run(f, pose, P, deltas, Q, odometer, starts, rows, p, cov, phi, var_phi, xy,
-                       z4, th, cells, n_obs, seen, state, assoc, poses, matched_buf, near_buf,
-                       *fixed, opt.loop_every, opt.loop_window_m, max(2, opt.loop_min_inliers))
+        stop = _fk.run(f, pose, P, d.deltas, d.Q, d.odometer, *frame, xy, z4, th, cells, n_obs,
+                       seen, state, assoc, poses, matched_buf, near_buf, *fixed, opt.loop_every,
+                       opt.loop_window_m, max(2, opt.loop_min_inliers))
         if progress:
             progress(stop - f + (stop < n))
         f = stop
         if f >= n:
             break
         # frame f: gated, a loop-closure attempt against the old crosses near the pose
-        r0, r1 = starts[f], starts[f + 1]
-        matched = matched_buf[:r1 - r0]
+        matched = matched_buf[:d.starts[f + 1] - d.starts[f]]
         old = near_buf[:state[_fk.N_NEAR]].copy()
-        old_xyt = np.empty((len(old), 3))  # (B, 3)
-        old_xyt[:, :2], old_xyt[:, 2] = xy[old], th[old]
-        frows = rows[r0:r1]
-        hit = _try_loop(camera, pose, rays, frows, sigma_px[frows], sigma_theta[frows], p[r0:r1],
-                        cov[r0:r1], old_xyt, old, glc, loc_gate, opt, loop["cache"])
-        if hit is None:
-            state[_fk.COUNT] = 0
-        else:
-            hpose, hcov, hassign = hit
-            corr = se2.compose(hpose, se2.inverse(pose))
-            prev = loop["corr"]
-            agree = (prev is not None and np.hypot(*(corr[:2] - prev[:2])) < opt.loop_agree_m
-                     and abs(wrap_pi(corr[2] - prev[2])) < opt.loop_agree_rad)
-            state[_fk.COUNT] = state[_fk.COUNT] + 1 if agree else 1
-            loop["corr"] = corr
-            if state[_fk.COUNT] >= opt.loop_consistent:
-                moved = np.hypot(*corr[:2]) > 1e-3 or abs(corr[2]) > 1e-4
-                n_loops += int(moved)
-                pose[:] = hpose
-                P[:] = hcov + np.diag([1e-8, 1e-8, 1e-10])
-                taken = hassign >= 0
-                matched[taken] = hassign[taken]
-                _, first = np.unique(matched, return_index=True)
-                dup = np.ones(len(matched), bool)
-                dup[first] = False
-                matched[dup & (matched >= 0)] = -1
-                state[_fk.COUNT] = 0
-        _fk.finish_frame(f, pose, P, starts, rows, p, cov, phi, var_phi, matched, xy, z4, th,
-                         cells, n_obs, seen, state, odometer, opt.map_sigma_m, opt.drift_per_m,
-                         gate, opt.forget, opt.cell_m, assoc, poses)
+        n_loops += _loop_closure(camera, d, f, pose, P, matched, old, xy, th, state, sigma_px,
+                                 sigma_theta, opt, loop)
+        _fk.finish_frame(f, pose, P, *frame, matched, xy, z4, th, cells, n_obs, seen, state,
+                         d.odometer, opt.map_sigma_m, opt.drift_per_m, d.gate, opt.forget,
+                         opt.cell_m, assoc, poses)
         f += 1
     size = int(state[_fk.SIZE])
     lms = np.c_[xy[:size], th[:size]]  # (M, 3)
     return FrontendResult(assoc, lms, poses, n_loops)
+
+
+@dataclass
+class _Drive:
+    """What the front end computes once for the drive; detections in frame order: rows
+    ``rows[starts[f]:starts[f + 1]]`` (into the input's K) are frame f's."""
+
+    rays: CeilingRays  # (K,) input order
+    lens: np.ndarray  # (N,) detections per frame
+    starts: np.ndarray  # (N + 1,)
+    rows: np.ndarray  # (K,)
+    p: np.ndarray  # (K, 2) ceiling points at h_m, robot frame (frame order, as below)
+    cov: np.ndarray  # (K, 2, 2) their covariances
+    phi: np.ndarray  # (K,) arm angles, robot frame
+    var_phi: np.ndarray  # (K,) their variances (plus _ANGLE_FLOOR2)
+    deltas: np.ndarray  # (N, 3) odometry increments (see _odometry_steps)
+    Q: np.ndarray  # (N, 3, 3) their front-end noise
+    odometer: np.ndarray  # (N,) driven distance
+    gate: float  # chi-square gate, 3 dof
+    reach: float  # m: half the footprint plus 0.2
+    glc: GlobalLocalizationConfig  # the loop-closure localizer's configuration
+    loc_gate: float  # its inlier gate
+
+
+def _prepare_drive(camera: Camera, frame_rows, uv, theta, sigma_px, sigma_theta, odo,
+                   noise: OdometryNoise, opt: FrontendOptions) -> _Drive:
+    """Rays, ceiling points and covariances, odometry steps, gates and footprint (``_Drive``)."""
+    n = len(frame_rows)
+    rays = camera.unproject(uv, theta)  # every detection at once
+    obs = planar_obs(camera, rays, sigma_px, sigma_theta)
+    diameter = footprint_diameter(camera, camera.h_m)
+    # the map's pair index needs the footprint; every cross is at h_m here: computed once
+    glc = GlobalLocalizationConfig(max_hypotheses=4, max_pair_dist=diameter)
+    lens = np.array([len(r) for r in frame_rows])
+    starts = np.zeros(n + 1, np.int64)
+    starts[1:] = np.cumsum(lens)
+    rows = (np.concatenate([np.asarray(r, np.int64) for r in frame_rows]) if n
+            else np.zeros(0, np.int64))  # (K,)
+    deltas, Q, odometer = _odometry_steps(odo, noise, opt.odometry_inflate)
+    return _Drive(rays, lens, starts, rows, np.ascontiguousarray(obs.p[rows]),
+                  np.ascontiguousarray(obs.cov_p[rows]), np.ascontiguousarray(obs.phi[rows]),
+                  obs.sigma_phi[rows] ** 2 + _ANGLE_FLOOR2, deltas, Q, odometer,
+                  chi2.ppf(1 - opt.gate_p, 3), 0.5 * diameter + 0.2, glc,
+                  chi2.ppf(1 - glc.gate_p, 3))
+
+
+def _loop_closure(camera, d: _Drive, f, pose, P, matched, old, xy, th, state, sigma_px,
+                  sigma_theta, opt: FrontendOptions, loop) -> int:
+    """Frame f's loop-closure attempt against the old crosses ``old`` (B,) near the pose.
+
+    A hypothesis (``_try_loop``) whose correction ``C = x_hyp (-) x'`` agrees with the last
+    attempt's (``loop_agree_m``, ``loop_agree_rad``) counts one more (``state[COUNT]``); at
+    ``loop_consistent`` the pose and P (changed in place) jump to it and its detections join the
+    old crosses in ``matched`` (A,) (one detection per cross). Returns 1 when that moved the
+    pose, else 0. ``loop`` (kept across frames): the last correction and ``_try_loop``'s cache.
+    """
+    r0, r1 = d.starts[f], d.starts[f + 1]
+    old_xyt = np.empty((len(old), 3))  # (B, 3)
+    old_xyt[:, :2], old_xyt[:, 2] = xy[old], th[old]
+    frows = d.rows[r0:r1]
+    hit = _try_loop(camera, pose, d.rays, frows, sigma_px[frows], sigma_theta[frows], d.p[r0:r1],
+                    d.cov[r0:r1], old_xyt, old, d.glc, d.loc_gate, opt, loop["cache"])
+    if hit is None:
+        state[_fk.COUNT] = 0
+        return 0
+    hpose, hcov, hassign = hit
+    corr = se2.compose(hpose, se2.inverse(pose))
+    prev = loop["corr"]
+    agree = (prev is not None and np.hypot(*(corr[:2] - prev[:2])) < opt.loop_agree_m
+             and abs(wrap_pi(corr[2] - prev[2])) < opt.loop_agree_rad)
+    state[_fk.COUNT] = state[_fk.COUNT] + 1 if agree else 1
+    loop["corr"] = corr
+    if state[_fk.COUNT] < opt.loop_consistent:
+        return 0
+    moved = np.hypot(*corr[:2]) > 1e-3 or abs(corr[2]) > 1e-4
+    pose[:] = hpose
+    P[:] = hcov + np.diag([1e-8, 1e-8, 1e-10])
+    taken = hassign >= 0
+    matched[taken] = hassign[taken]
+    _, first = np.unique(matched, return_index=True)
+    dup = np.ones(len(matched), bool)
+    dup[first] = False
+    matched[dup & (matched >= 0)] = -1
+    state[_fk.COUNT] = 0
+    return int(moved)
 
 
 def _odometry_steps(odo, noise: OdometryNoise, inflate: float):
