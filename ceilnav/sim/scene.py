@@ -151,8 +151,7 @@ class CeilingScene:
             lo = crosses[:, :2].min(0) - 3.0 if len(crosses) else np.array([-3.0, -3.0])
             hi = crosses[:, :2].max(0) + 3.0 if len(crosses) else np.array([3.0, 3.0])
             extent = (lo[0], lo[1], hi[0], hi[1])
-        x0, y0, x1, y1 = map(float, extent)
-        area = (x1 - x0) * (y1 - y0)
+        box = tuple(map(float, extent))  # (x0, y0, x1, y1)
         keep = arm_width / 2 + arm_length / 8  # distance a distractor keeps from a cross centre
         tile = 0.6 if tiles else None
         origin = (float(rng.uniform(0, 0.6)), float(rng.uniform(0, 0.6)))
@@ -160,68 +159,96 @@ class CeilingScene:
         def clear(dist_fn):
             return len(crosses) == 0 or bool(np.all(dist_fn(crosses[:, :2]) > keep))
 
-        lights = []
-        for _ in range(rng.poisson(light_density * area)):
-            w = 0.6 if tiles else rng.uniform(0.3, 0.6)
-            ln = rng.choice([0.6, 1.2]) if tiles else rng.uniform(0.6, 1.2)
-            ang = 0.0 if tiles else rng.uniform(0, np.pi)
-            if tiles:
-                i = rng.integers(np.floor((x0 - origin[0]) / 0.6), np.ceil((x1 - origin[0]) / 0.6))
-                j = rng.integers(np.floor((y0 - origin[1]) / 0.6), np.ceil((y1 - origin[1]) / 0.6))
-                cx, cy = origin[0] + (i + ln / 1.2) * 0.6, origin[1] + (j + 0.5) * 0.6
-                ln, w = ln - 0.03, w - 0.03
-            else:
-                cx, cy = rng.uniform(x0, x1), rng.uniform(y0, y1)
-            L = np.array([cx, cy, ln, w, ang])
-            if clear(lambda p: _rect_distance(p, L)):
-                lights.append(L)
-        for _ in range(n_touching_lights):
-            if len(crosses) == 0:
-                break
-            k = rng.integers(len(crosses))
-            arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
-            reach = rng.uniform(0.7, 0.95) * arm_length / 2  # light edge this far from the centre
-            ln, w = rng.uniform(0.4, 1.2), rng.uniform(0.2, 0.6)
-            off = rng.uniform(-0.3, 0.3) * ln
-            d = np.array([np.cos(arm), np.sin(arm)])
-            n = np.array([-d[1], d[0]])
-            c = crosses[k, :2] + d * (reach + w / 2) + n * off
-            L = np.array([c[0], c[1], ln, w, arm + np.pi / 2])
-            if clear(lambda p: _rect_distance(p, L)):
-                lights.append(L)
-
-        fixtures = []
-        for _ in range(rng.poisson(fixture_density * area)):
-            F = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(0.03, 0.07)])
-            if clear(lambda p: np.hypot(*(p - F[:2]).T) - F[2]):
-                fixtures.append(F)
-
-        cables = []
-        for _ in range(rng.poisson(cable_density * area)):
-            p = rng.uniform([x0, y0], [x1, y1])
-            ang, ln = rng.uniform(0, np.pi), rng.uniform(2.0, 6.0)
-            C = np.r_[p - ln / 2 * np.array([np.cos(ang), np.sin(ang)]),
-                      p + ln / 2 * np.array([np.cos(ang), np.sin(ang)]), rng.uniform(0.006, 0.012)]
-            if clear(lambda q: _segment_distance(q, C) - C[4] / 2):
-                cables.append(C)
-        for _ in range(n_touching_cables):
-            if len(crosses) == 0:
-                break
-            k = rng.integers(len(crosses))
-            arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
-            d = np.array([np.cos(arm), np.sin(arm)])
-            p = crosses[k, :2] + d * rng.uniform(0.55, 0.95) * arm_length / 2
-            ang = arm + np.pi / 2 + rng.uniform(-0.6, 0.6)
-            u = np.array([np.cos(ang), np.sin(ang)])
-            ln = rng.uniform(2.0, 5.0)
-            C = np.r_[p - u * ln * rng.uniform(0.2, 0.8), p + u * ln, rng.uniform(0.006, 0.012)]
-            if clear(lambda q: _segment_distance(q, C) - C[4] / 2):
-                cables.append(C)
-
+        lights = _random_lights(rng, crosses, box, tiles, origin, light_density,
+                                n_touching_lights, arm_length, clear)
+        fixtures = _random_fixtures(rng, box, fixture_density, clear)
+        cables = _random_cables(rng, crosses, box, cable_density, n_touching_cables, arm_length,
+                                clear)
         return cls(crosses=crosses, z=zz.copy(), arm_length=arm_length, arm_width=arm_width,
                    polarity=polarity, base_z=base, regions=list(regions), tile_size=tile,
                    tile_origin=origin, lights=np.array(lights).reshape(-1, 5),
                    fixtures=np.array(fixtures).reshape(-1, 3), cables=np.array(cables).reshape(-1, 5))
+
+
+def _area(box) -> float:
+    x0, y0, x1, y1 = box
+    return (x1 - x0) * (y1 - y0)
+
+
+def _random_lights(rng, crosses, box, tiles, origin, density, n_touching, arm_length,
+                   clear) -> list:
+    """Light panels (x, y, length, width, angle): ``density`` per m^2 in box (in the tile grid
+    when ``tiles``), then ``n_touching`` that overlap a cross's arm; those ``clear`` keeps."""
+    x0, y0, x1, y1 = box
+    lights = []
+    for _ in range(rng.poisson(density * _area(box))):
+        w = 0.6 if tiles else rng.uniform(0.3, 0.6)
+        ln = rng.choice([0.6, 1.2]) if tiles else rng.uniform(0.6, 1.2)
+        ang = 0.0 if tiles else rng.uniform(0, np.pi)
+        if tiles:
+            i = rng.integers(np.floor((x0 - origin[0]) / 0.6), np.ceil((x1 - origin[0]) / 0.6))
+            j = rng.integers(np.floor((y0 - origin[1]) / 0.6), np.ceil((y1 - origin[1]) / 0.6))
+            cx, cy = origin[0] + (i + ln / 1.2) * 0.6, origin[1] + (j + 0.5) * 0.6
+            ln, w = ln - 0.03, w - 0.03
+        else:
+            cx, cy = rng.uniform(x0, x1), rng.uniform(y0, y1)
+        L = np.array([cx, cy, ln, w, ang])
+        if clear(lambda p: _rect_distance(p, L)):
+            lights.append(L)
+    for _ in range(n_touching):
+        if len(crosses) == 0:
+            break
+        k = rng.integers(len(crosses))
+        arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
+        reach = rng.uniform(0.7, 0.95) * arm_length / 2  # light edge this far from the centre
+        ln, w = rng.uniform(0.4, 1.2), rng.uniform(0.2, 0.6)
+        off = rng.uniform(-0.3, 0.3) * ln
+        d = np.array([np.cos(arm), np.sin(arm)])
+        n = np.array([-d[1], d[0]])
+        c = crosses[k, :2] + d * (reach + w / 2) + n * off
+        L = np.array([c[0], c[1], ln, w, arm + np.pi / 2])
+        if clear(lambda p: _rect_distance(p, L)):
+            lights.append(L)
+    return lights
+
+
+def _random_fixtures(rng, box, density, clear) -> list:
+    """Round fixtures (x, y, radius): ``density`` per m^2 in box; those ``clear`` keeps."""
+    x0, y0, x1, y1 = box
+    fixtures = []
+    for _ in range(rng.poisson(density * _area(box))):
+        F = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1), rng.uniform(0.03, 0.07)])
+        if clear(lambda p: np.hypot(*(p - F[:2]).T) - F[2]):
+            fixtures.append(F)
+    return fixtures
+
+
+def _random_cables(rng, crosses, box, density, n_touching, arm_length, clear) -> list:
+    """Cables (x0, y0, x1, y1, width): ``density`` per m^2 in box, 2-6 m long, then
+    ``n_touching`` across a cross's arm; those ``clear`` keeps."""
+    x0, y0, x1, y1 = box
+    cables = []
+    for _ in range(rng.poisson(density * _area(box))):
+        p = rng.uniform([x0, y0], [x1, y1])
+        ang, ln = rng.uniform(0, np.pi), rng.uniform(2.0, 6.0)
+        C = np.r_[p - ln / 2 * np.array([np.cos(ang), np.sin(ang)]),
+                  p + ln / 2 * np.array([np.cos(ang), np.sin(ang)]), rng.uniform(0.006, 0.012)]
+        if clear(lambda q: _segment_distance(q, C) - C[4] / 2):
+            cables.append(C)
+    for _ in range(n_touching):
+        if len(crosses) == 0:
+            break
+        k = rng.integers(len(crosses))
+        arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
+        d = np.array([np.cos(arm), np.sin(arm)])
+        p = crosses[k, :2] + d * rng.uniform(0.55, 0.95) * arm_length / 2
+        ang = arm + np.pi / 2 + rng.uniform(-0.6, 0.6)
+        u = np.array([np.cos(ang), np.sin(ang)])
+        ln = rng.uniform(2.0, 5.0)
+        C = np.r_[p - u * ln * rng.uniform(0.2, 0.8), p + u * ln, rng.uniform(0.006, 0.012)]
+        if clear(lambda q: _segment_distance(q, C) - C[4] / 2):
+            cables.append(C)
+    return cables
 
 
 def light_corners(lights: np.ndarray) -> np.ndarray:
