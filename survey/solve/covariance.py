@@ -224,9 +224,6 @@ def landmark_marginals(H, n_pose_params: int, pose_blocks: bool = False, map_blo
     ``j < nl // 3``. Returns ((B, w, w), pose covariances or None). segment_poses: poses per
     segment (default ``_segment_length``). Falls back to ``inverse_blocks`` when H_pp is not banded.
     """
-    from scipy.linalg import cho_solve_banded, cholesky_banded
-    from scipy.linalg.lapack import dpotrf, dpotri
-
     H = H.tocsc()
     npp = int(n_pose_params)
     nl = H.shape[0] - npp
@@ -246,18 +243,32 @@ def landmark_marginals(H, n_pose_params: int, pose_blocks: bool = False, map_blo
         return lc, pc
     # separators: sw whole poses after every L interior poses (sw covers the band)
     sw = max(1, -(-bw // 3))
-    L = segment_poses or _segment_length(n_pose, nl)
-    period = L + sw
-    pose_sep = (np.arange(n_pose) % period) >= L
+    period = (segment_poses or _segment_length(n_pose, nl)) + sw
+    pose_sep = (np.arange(n_pose) % period) >= period - sw  # (N',)
+    S, cb, segs = _reduced_information(H, npp, pose_sep, period, bw, pose_blocks)
+    Sig = _reduced_inverse(S)
+    r = int(np.count_nonzero(pose_sep)) * 3 + np.where(have, map_blocks, 0)  # (B, w) in R
+    lc = _upper_take(Sig, r[:, :, None], r[:, None, :]) * (have[:, :, None] & have[:, None, :])
+    pc = _pose_marginals(Sig, pose_sep, cb, segs) if pose_blocks else None
+    return 0.5 * (lc + np.swapaxes(lc, 1, 2)), pc
+
+
+def _reduced_information(H, npp: int, pose_sep, period: int, bw: int, keep_segments: bool):
+    """S_R (csc, over R = separator pose parameters then the map's), the banded Cholesky
+    factor ``cb`` of H_II and, with ``keep_segments``, per segment ``(a, b, c, X_s)``: its rows
+    a:b of I, the reduced parameters c that touch it and ``X_s = H_II,s^-1 H_I,s c``."""
+    from scipy.linalg import cho_solve_banded, cholesky_banded
+    import scipy.sparse as sp
+
+    n_pose = len(pose_sep)
     is_sep = np.repeat(pose_sep, 3)
     I = np.flatnonzero(~is_sep)  # interior pose parameters (N_I,)
-    R = np.r_[np.flatnonzero(is_sep), npp + np.arange(nl)]  # reduced set (N_R,)
-    n_rsep = len(R) - nl
+    R = np.r_[np.flatnonzero(is_sep), npp + np.arange(H.shape[0] - npp)]  # reduced set (N_R,)
     seg_of = np.arange(n_pose)[~pose_sep] // period  # segment of each interior pose
     bounds = 3 * np.searchsorted(seg_of, np.arange(seg_of[-1] + 2 if len(seg_of) else 1))
     H_RR = H[R][:, R].tocoo()
     tr, tc, tv = [H_RR.row], [H_RR.col], [H_RR.data]  # S_R's triplets: H_RR minus the segments'
-    segs = []
+    segs, cb = [], None
     if len(I):
         H_II = H[I][:, I]
         cb = cholesky_banded(_banded_lower(H_II, bw), lower=True)
@@ -270,40 +281,48 @@ def landmark_marginals(H, n_pose_params: int, pose_blocks: bool = False, map_blo
             tr.append(np.repeat(c, len(c)))
             tc.append(np.tile(c, len(c)))
             tv.append(-(B.T @ X).ravel())
-            if pose_blocks:
+            if keep_segments:
                 segs.append((a, b, c, X))
-    import scipy.sparse as sp
-
     nr = len(R)
     S = sp.csc_matrix((np.concatenate(tv), (np.concatenate(tr), np.concatenate(tc))),
                       shape=(nr, nr))  # duplicates summed
-    S = 0.5 * (S + S.T)
+    return 0.5 * (S + S.T), cb, segs
+
+
+def _reduced_inverse(S) -> np.ndarray:
+    """S^-1 (dense; valid on S's factor pattern, or its upper triangle from the LAPACK fallback)."""
+    from scipy.linalg.lapack import dpotrf, dpotri
+
     Sig = _selected_inverse(S)
-    if Sig is None:  # dense fallback
-        S = S.toarray()
-        U, info = dpotrf(S, lower=0, clean=0, overwrite_a=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"the reduced information is not positive definite "
-                                        f"(LAPACK potrf info {info}): a variable is unconstrained")
-        Sig, info = dpotri(U, lower=0, overwrite_c=1)  # upper triangle of S^-1
-        if info != 0:
-            raise np.linalg.LinAlgError(f"inverting the reduced information failed (info {info})")
-    r = n_rsep + np.where(have, map_blocks, 0)
-    lc = _upper_take(Sig, r[:, :, None], r[:, None, :]) * (have[:, :, None] & have[:, None, :])
-    pc = None
-    if pose_blocks:
-        pc = np.zeros((n_pose, 3, 3))
-        sep_poses = np.flatnonzero(pose_sep)
-        rs = 3 * np.arange(len(sep_poses))[:, None] + np.arange(3)
-        pc[sep_poses] = _upper_take(Sig, rs[:, :, None], rs[:, None, :])
-        int_poses = np.flatnonzero(~pose_sep)
-        for a, b, c, X in segs:
-            Y = cho_solve_banded((cb[:, a:b], True), np.eye(b - a))  # H_II,s^-1
-            T = X @ _upper_take(Sig, c[:, None], c[None, :])  # (n_s, |c|)
-            k = (b - a) // 3
-            ii = 3 * np.arange(k)[:, None] + np.arange(3)
-            blk = Y[ii[:, :, None], ii[:, None, :]] + np.einsum(
-                "kac,kbc->kab", T.reshape(k, 3, -1), X.reshape(k, 3, -1))
-            pc[int_poses[a // 3:b // 3]] = blk
-        pc = 0.5 * (pc + np.swapaxes(pc, 1, 2))
-    return 0.5 * (lc + np.swapaxes(lc, 1, 2)), pc
+    if Sig is not None:
+        return Sig
+    S = S.toarray()  # dense fallback
+    U, info = dpotrf(S, lower=0, clean=0, overwrite_a=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"the reduced information is not positive definite "
+                                    f"(LAPACK potrf info {info}): a variable is unconstrained")
+    Sig, info = dpotri(U, lower=0, overwrite_c=1)  # upper triangle of S^-1
+    if info != 0:
+        raise np.linalg.LinAlgError(f"inverting the reduced information failed (info {info})")
+    return Sig
+
+
+def _pose_marginals(Sig, pose_sep, cb, segs) -> np.ndarray:
+    """(N', 3, 3) pose covariances: the separators' blocks of Sig, and inside segment s
+    ``[H_II,s^-1]_ii + [X_s Sigma_cc X_s^T]_ii``."""
+    from scipy.linalg import cho_solve_banded
+
+    pc = np.zeros((len(pose_sep), 3, 3))
+    sep_poses = np.flatnonzero(pose_sep)
+    rs = 3 * np.arange(len(sep_poses))[:, None] + np.arange(3)
+    pc[sep_poses] = _upper_take(Sig, rs[:, :, None], rs[:, None, :])
+    int_poses = np.flatnonzero(~pose_sep)
+    for a, b, c, X in segs:
+        Y = cho_solve_banded((cb[:, a:b], True), np.eye(b - a))  # H_II,s^-1
+        T = X @ _upper_take(Sig, c[:, None], c[None, :])  # (n_s, |c|)
+        k = (b - a) // 3
+        ii = 3 * np.arange(k)[:, None] + np.arange(3)
+        blk = Y[ii[:, :, None], ii[:, None, :]] + np.einsum(
+            "kac,kbc->kab", T.reshape(k, 3, -1), X.reshape(k, 3, -1))
+        pc[int_poses[a // 3:b // 3]] = blk
+    return 0.5 * (pc + np.swapaxes(pc, 1, 2))
