@@ -32,6 +32,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ceilnav.estimation.residuals import odometry_residual
 from ceilnav.model import se2
 from ceilnav.model.angles import QUARTER, quarter_diff, wrap_pi, wrap_quarter
 from ceilnav.model.camera import Camera, Mount
@@ -47,7 +48,7 @@ from survey.solve import SurveyOptions, solve_survey
 from survey.solve.align import _procrustes, _transform_xyt
 from survey.solve.ba import information_matrix, solve_graph, total_cost
 from survey.solve.graph import Graph
-from survey.solve.residuals import detection_residuals, odometry_residuals
+from survey.solve.residuals import detection_residuals
 from survey.solve.solve import _marginals
 
 # undistorted and untilted, so that GTSAM's built-in factors express the same graph (gtsam_graph)
@@ -208,7 +209,7 @@ def gtsam_exact_graph(g: Graph, poses0, lms0):
         def err(this, v, H):
             pi = fixed[i] if i in fixed else v.atVector(P(i))
             pj = fixed[j] if j in fixed else v.atVector(P(j))
-            r, Ji, Jj = odometry_residuals(np.stack([pi, pj]), np.array([0]), np.array([1]), d, S)
+            r, Ji, Jj = odometry_residual(np.stack([pi, pj]), np.array([0]), np.array([1]), d, S)
             if H is not None:
                 hs = ([] if i in fixed else [Ji[0]]) + ([] if j in fixed else [Jj[0]])
                 for q, h in enumerate(hs):

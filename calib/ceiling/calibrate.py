@@ -34,6 +34,7 @@ import numpy as np
 from ceilnav.model.camera import Camera
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import Detections, Drive, Map
+from ceilnav.estimation.residuals import odometry_factors
 from ceilnav.model.odometry import OdometryNoise
 
 from calib.ceiling.association import (associate_by_projection, bootstrap_heights, global_fixes,
@@ -41,7 +42,7 @@ from calib.ceiling.association import (associate_by_projection, bootstrap_height
 from calib.ceiling.observability import (EXPLAIN, marginal_covariance, schur_information,
                                          undetermined)
 from calib.ceiling.params import camera_from_params, params_from_camera
-from calib.ceiling.solve import Problem, noise_factors, odometry_factors, solve
+from calib.ceiling.solve import Problem, noise_factors, solve
 
 OUTLIER_COST = 25.0  # chi-square units charged per detection no cross explains (mirror choice)
 CLEAR_RATIO = 2.0
@@ -194,7 +195,7 @@ def calibrate_ceiling(drive: Drive, known_map: Map, detections: Detections,
     free = ([] if intrinsics is not None else ["f_px", "cx", "cy"]) + ["tilt.roll", "tilt.pitch"]
     free += (["h_m"] if has_ref else []) + (["mount.z"] if has_z else [])
     free += ["mount.x", "mount.y", "mount.theta", "odometry_scale"]
-    odo_d, odo_L = odometry_factors(odo, odometry_noise)
+    _, _, odo_d, odo_L = odometry_factors(odo, odometry_noise)
     data = dict(base=base, xyt=xyt, z=z, uv=uv, theta=theta, groups=groups, sig=sig,
                 sigma_theta=sigma_theta, odo=odo, odo_d=odo_d, odo_L=odo_L)
     # both mirrorings to a first solve; the clearly worse one stops there

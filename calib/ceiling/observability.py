@@ -7,7 +7,7 @@ parameters, so the calibration's marginal information is the Schur complement
     S = H_cc - H_cp H_pp^-1 H_pc            (P, P), covariance S^-1
 
 computed with a banded Cholesky factor of the block-tridiagonal ``H_pp`` (``schur_information``,
-calib's own block solver). The rest -- marginal sigmas, the greedy fixing of what is not
+ceilnav.estimation.banded_schur). The rest -- marginal sigmas, the greedy fixing of what is not
 determined, the explanations -- is shared with `survey solve --refine-calib` and lives in
 ceilnav.estimation.observability (re-exported here).
 
@@ -19,7 +19,9 @@ Example:
 
 from __future__ import annotations
 
-from ceilnav.estimation.observability import EXPLAIN, _normalized_cov, marginal_covariance, undetermined
+from ceilnav.estimation.banded_schur import BlockSolver
+from ceilnav.estimation.observability import (EXPLAIN, _normalized_cov, marginal_covariance,
+                                              undetermined)
 
 __all__ = ["schur_information", "marginal_covariance", "undetermined", "EXPLAIN",
            "_normalized_cov"]
@@ -27,6 +29,4 @@ __all__ = ["schur_information", "marginal_covariance", "undetermined", "EXPLAIN"
 
 def schur_information(J, n_frames: int):
     """(P, P) marginal information of the calibration columns of J (poses marginalised)."""
-    from calib.ceiling.solve import BlockSolver
-
     return BlockSolver(J.T @ J, 3 * n_frames).S

@@ -13,8 +13,13 @@ Residuals, each whitened by its noise:
 
 Robust loss: Huber on the Mahalanobis length ``m`` of each detection's residual (quadratic up to
 ``huber`` sigmas), by iteratively reweighted least squares inside Levenberg-Marquardt (Marquardt
-scaling ``diag(J^T J)``). The sparse normal equations are solved by their structure
-(``BlockSolver``: banded Cholesky of the pose block, Schur complement for the calibration).
+scaling ``diag(J^T J)``): the estimation core's driver (ceilnav.estimation.lm), damped from
+``lambda = 1e-4``, tenfold up on a failed step, tenfold down (to 1e-9 at least) on a kept one.
+The cost it minimises is ``F = sum rho(m) + 1/2 sum |r_odo|^2`` (ceilnav.estimation.robust);
+``Solution.cost`` reports ``2 F`` (``sum m^2`` inside the threshold). The sparse normal
+equations are solved by their structure (ceilnav.estimation.banded_schur: banded Cholesky of
+the pose block, Schur complement for the calibration). The odometry factor and its
+square-root information are ceilnav.estimation.residuals'.
 
 Example (see tests/test_calib_ceiling.py for whole drives):
     prob = Problem(base_cam, mirrored, xyt, z, frame, landmark, uv, theta, sigma_px, sigma_theta,
@@ -27,12 +32,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
+from ceilnav.estimation import lm
+from ceilnav.estimation.banded_schur import BlockSolver, DampedBlock
+from ceilnav.estimation.residuals import odometry_residual
+from ceilnav.estimation.robust import huber_rho, huber_weight
 from ceilnav.model.angles import quarter_diff, wrap_pi
 from ceilnav.model.camera import Camera
-from ceilnav.model.odometry import OdometryNoise
 
 from calib.ceiling.params import CAMERA_NAMES, camera_from_params, step_of, wrap_mount_theta
 
@@ -60,28 +67,19 @@ class Problem:
         return camera_from_params(self.base, self.mirrored, params)
 
 
-def odometry_factors(odo_poses, noise: OdometryNoise = OdometryNoise()):
-    """Increments (N-1, 3) between consecutive odometry poses (N, 3) and their sqrt-information."""
-    from ceilnav.model.odometry import relative_motion
-
-    d = np.array([relative_motion(a, b) for a, b in zip(odo_poses[:-1], odo_poses[1:])])
-    d = d.reshape(-1, 3)
-    L = np.array([np.linalg.cholesky(np.linalg.inv(noise.covariance(x))).T for x in d])
-    return d, L.reshape(-1, 3, 3)
-
-
 @dataclass
 class Solution:
     poses: np.ndarray  # (N, 3)
     params: dict
     free: list
-    cost: float  # robust cost, sum over detections and odometry (whitened units)
+    cost: float  # 2 F: sum of rho-scaled squares over detections and odometry (whitened)
     J: sp.csr_matrix  # whitened, robust-weighted Jacobian at the solution
     r: np.ndarray  # the matching residual vector
     det_residual: np.ndarray  # (K, 3) unweighted whitened detection residuals (u, v, theta)
     pixel_residual: np.ndarray  # (K, 2) pixels
     weights: np.ndarray  # (K,) Huber weights
     iterations: int
+    stop_reason: str = lm.REL_TOL  # ceilnav.estimation.lm's
 
 
 def detection_residuals(prob: Problem, cam: Camera, poses):
@@ -119,40 +117,20 @@ def _detection_jacobians(prob: Problem, cam: Camera, poses):
 
 def odometry_residuals(prob: Problem, poses, scale: float):
     """Whitened odometry residuals (N-1, 3) and Jacobians wrt pose i, pose i+1 and the scale."""
-    a, b = poses[:-1], poses[1:]
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    px, py = c * dx + s * dy, -s * dx + c * dy
-    d = prob.odo_delta
-    e = np.stack([px - scale * d[:, 0], py - scale * d[:, 1],
-                  wrap_pi(b[:, 2] - a[:, 2] - d[:, 2])], -1)
-    n = len(a)
-    Ja = np.zeros((n, 3, 3))
-    Ja[:, 0, 0], Ja[:, 0, 1], Ja[:, 0, 2] = -c, -s, py
-    Ja[:, 1, 0], Ja[:, 1, 1], Ja[:, 1, 2] = s, -c, -px
-    Ja[:, 2, 2] = -1.0
-    Jb = np.zeros((n, 3, 3))
-    Jb[:, 0, 0], Jb[:, 0, 1], Jb[:, 1, 0], Jb[:, 1, 1], Jb[:, 2, 2] = c, s, -s, c, 1.0
-    Js = np.stack([-d[:, 0], -d[:, 1], np.zeros(n)], -1)
-    L = prob.odo_L
-    return (np.einsum("nij,nj->ni", L, e), L @ Ja, L @ Jb, np.einsum("nij,nj->ni", L, Js))
-
-
-def _huber(m, c):
-    w = np.where(m <= c, 1.0, c / np.maximum(m, 1e-300))
-    rho = np.where(m <= c, m * m, 2 * c * m - c * c)
-    return w, rho
+    i = np.arange(prob.n_frames - 1)
+    return odometry_residual(poses, i, i + 1, prob.odo_delta, prob.odo_L, scale=scale)
 
 
 def linearize(prob: Problem, poses, params: dict, free: list):
-    """Robust cost, weighted residual vector and sparse Jacobian, plus the detection parts."""
+    """F (the robust cost), weighted residual vector and sparse Jacobian, plus the detection
+    parts."""
     cam = prob.camera(params)
     n, k = prob.n_frames, len(prob.frame)
     cam_free = [f for f in free if f in CAMERA_NAMES]
     col = {name: 3 * n + i for i, name in enumerate(free)}
     r_det, r_px, J_det = _detection_jacobians(prob, cam, poses)
     m = np.linalg.norm(r_det, axis=1)
-    w, rho = _huber(m, prob.huber)
+    w, rho = huber_weight(m, prob.huber), huber_rho(m, prob.huber)
     sw = np.sqrt(w)
     # finite differences of the detection residuals for the camera parameters
     J_cal = np.zeros((k, 3, len(cam_free)))
@@ -197,7 +175,7 @@ def linearize(prob: Problem, poses, params: dict, free: list):
                 cols.append(np.full(n - 1, col["odometry_scale"]))
                 vals.append(Js[:, a])
         r_parts.append(r_o.ravel())
-        cost += float(np.sum(r_o ** 2))
+        cost += 0.5 * float(np.sum(r_o ** 2))
     r = np.concatenate(r_parts)
     J = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
                       shape=(len(r), 3 * n + len(free)))
@@ -205,12 +183,13 @@ def linearize(prob: Problem, poses, params: dict, free: list):
 
 
 def robust_cost(prob: Problem, poses, params: dict) -> float:
+    """F at poses (N, 3) and params: ``sum rho(m) + 1/2 sum |r_odo|^2``."""
     cam = prob.camera(params)
     m = np.linalg.norm(detection_residuals(prob, cam, poses), axis=1)
-    cost = float(_huber(m, prob.huber)[1].sum())
+    cost = float(huber_rho(m, prob.huber).sum())
     if prob.n_frames > 1:
-        cost += float(np.sum(odometry_residuals(prob, poses, params.get("odometry_scale", 1.0))[0]
-                             ** 2))
+        cost += 0.5 * float(np.sum(
+            odometry_residuals(prob, poses, params.get("odometry_scale", 1.0))[0] ** 2))
     return cost
 
 
@@ -223,47 +202,40 @@ def _apply(poses, params, free, dx, n):
     return new_poses, wrap_mount_theta(new_params)
 
 
+DAMPING = lm.Damping(initial=1e-4, floor=1e-9)
+
+
 def solve(prob: Problem, poses0, params0: dict, free: list, max_iterations: int = 40,
           tol: float = 1e-9) -> Solution:
-    """Levenberg-Marquardt with Huber IRLS from poses0 (N, 3) and params0 (all parameter values)."""
-    poses, params = np.array(poses0, float), dict(params0)
+    """Levenberg-Marquardt with Huber IRLS from poses0 (N, 3) and params0 (all parameter values).
+
+    Stops when a kept step lowers the cost by less than ``tol`` (relative), when no damped step
+    lowers it, or after ``max_iterations`` (``Solution.stop_reason``).
+    """
     n = prob.n_frames
-    lam = 1e-4
-    cost, r, J, r_det, r_px, w = linearize(prob, poses, params, free)
-    it = 0
-    for it in range(1, max_iterations + 1):
-        H = (J.T @ J).tocsc()
-        g = J.T @ r
-        diag = H.diagonal()
-        diag = np.where(diag > 0, diag, 1.0)
-        improved = False
-        for _ in range(12):
-            A = H + sp.diags(lam * diag)
-            try:
-                dx = -BlockSolver(A, 3 * n).solve(g)
-            except (np.linalg.LinAlgError, ValueError):
-                dx = np.full(len(g), np.nan)
-            if not np.all(np.isfinite(dx)):
-                lam *= 10
-                continue
-            new_poses, new_params = _apply(poses, params, free, dx, n)
-            try:
-                new_cost = robust_cost(prob, new_poses, new_params)
-            except ValueError:  # e.g. a depth gone negative
-                new_cost = np.inf
-            if new_cost < cost:
-                improved = True
-                break
-            lam *= 10
-        if not improved:
-            break
-        rel = (cost - new_cost) / max(cost, 1e-300)
-        poses, params = new_poses, new_params
-        lam = max(lam / 10, 1e-9)
-        cost, r, J, r_det, r_px, w = linearize(prob, poses, params, free)
-        if rel < tol:
-            break
-    return Solution(poses, params, list(free), cost, J, r, r_det, r_px, w, it)
+    last = {}  # the latest linearisation: its point and linearize's parts
+
+    def normal_equations(x):
+        parts = linearize(prob, *x, free)
+        last.update(x=x, parts=parts)
+        F, r, J = parts[:3]
+        return lm.NormalEquations((J.T @ J).tocsc(), J.T @ r, F)
+
+    def cost(x):
+        try:
+            return robust_cost(prob, *x)
+        except ValueError:  # e.g. a depth gone negative
+            return np.inf
+
+    res = lm.minimize((np.array(poses0, float), dict(params0)), cost, normal_equations,
+                      DampedBlock(3 * n), lambda x, dx: _apply(*x, free, dx, n), DAMPING,
+                      max_iterations, tol)
+    poses, params = res.x
+    if last.get("x") is not res.x:  # the Jacobian and residuals at the solution
+        normal_equations(res.x)
+    F, r, J, r_det, r_px, w = last["parts"]
+    return Solution(poses, params, list(free), 2.0 * F, J, r, r_det, r_px, w, res.iterations,
+                    res.stop_reason)
 
 
 def noise_factors(sol: Solution, n_det: int, max_rows: int = 900, seed: int = 0):
@@ -289,37 +261,3 @@ def noise_factors(sol: Solution, n_det: int, max_rows: int = 900, seed: int = 0)
     f_px = np.sqrt(r2[:2].sum() / max(red[:2].sum(), 1.0))
     f_t = np.sqrt(r2[2] / max(red[2], 1.0))
     return float(f_px), float(f_t)
-
-
-class BlockSolver:
-    """Solves ``H x = y`` for the normal equations of a solve, by their structure.
-
-    H = [[A, B], [B^T, C]]: A (3N, 3N) the poses, banded (a detection touches one pose, an
-    odometry factor two consecutive ones: bandwidth 5); C (P, P) the calibration, dense. With
-    the banded Cholesky factor of A and the Schur complement ``S = C - B^T A^-1 B``:
-    ``x_c = S^-1 (y_c - B^T A^-1 y_p)``, ``x_p = A^-1 (y_p - B x_c)``.
-    """
-
-    def __init__(self, H, n_pose: int, band: int = 5):
-        H = sp.csr_matrix(H)
-        A = H[:n_pose, :n_pose].todia()
-        ab = np.zeros((band + 1, n_pose))
-        for k in range(band + 1):  # upper form: ab[band - k, j] = A[j - k, j]
-            d = A.diagonal(k)
-            ab[band - k, k:] = d
-        self.cho = sla.cholesky_banded(ab, lower=False)
-        self.n = n_pose
-        self.B = H[:n_pose, n_pose:].toarray()
-        C = H[n_pose:, n_pose:].toarray()
-        self.AiB = sla.cho_solve_banded((self.cho, False), self.B) if self.B.size else self.B
-        S = C - self.B.T @ self.AiB
-        self.S = 0.5 * (S + S.T)
-
-    def solve(self, y):
-        y = np.asarray(y, float)
-        yp, yc = y[:self.n], y[self.n:]
-        z = sla.cho_solve_banded((self.cho, False), yp)
-        if self.B.shape[1] == 0:
-            return z
-        xc = np.linalg.solve(self.S, yc - self.B.T @ z)
-        return np.concatenate([z - self.AiB @ xc, xc])

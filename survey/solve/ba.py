@@ -8,34 +8,36 @@ Each iteration linearises every factor at once (vectorised, Camera.project's ana
 Jacobians), reweights the robust rows (IRLS, ``w = rho'(|r|)/|r|``, whose gradient ``J^T W r``
 is the true gradient of F), and scatters each factor's block ``J_f^T W_f J_f`` straight into
 the upper triangle of ``H = J^T W J``, on a pattern computed once per graph
-(survey.solve.normal; J itself is not formed). The step solves
-``(H + lambda diag(H)) dx = -J^T W r`` by a sparse LDL^T (survey.solve.sparse_ldl: QDLDL, AMD
-ordering and symbolic analysis once per solve, a numeric refactorisation per try). Damping:
-none first (Gauss-Newton); a step that does not lower F is retried with lambda = 1e-6, then
-tenfold; each success divides lambda by ten, back to none below 1e-6. Angles are updated
-additively and wrapped.
+(ceilnav.estimation.normal; J itself is not formed). The Levenberg-Marquardt driver is the
+estimation core's (ceilnav.estimation.lm); its step solves ``(H + lambda diag(H)) dx = -J^T W r``
+by a sparse LDL^T (ceilnav.estimation.sparse_ldl: QDLDL, AMD ordering and symbolic analysis once
+per solve, a numeric refactorisation per try). Damping: none first (Gauss-Newton); a step that
+does not lower F is retried with lambda = 1e-6, then tenfold; each success divides lambda by
+ten, back to none below 1e-6. Angles are updated additively and wrapped. The odometry factor
+and the Huber loss are ceilnav.estimation.residuals and ceilnav.estimation.robust.
 
 Example (see tests/test_survey_solve.py for a whole drive):
 
     res = solve_graph(camera, graph, poses0, lms0)
-    res.poses, res.landmarks, res.cost, res.iterations
+    res.poses, res.landmarks, res.cost, res.iterations, res.converged, res.stop_reason
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
+from ceilnav.estimation import lm
+from ceilnav.estimation.normal import NormalPattern, symmetric_from_upper
+from ceilnav.estimation.residuals import odometry_residual
+from ceilnav.estimation.robust import huber_rho, huber_weight
+from ceilnav.estimation.sparse_ldl import DampedLDL
 from ceilnav.model.angles import wrap_pi, wrap_quarter
 from ceilnav.model.camera import Camera
 from survey.solve.graph import Graph
-from survey.solve.normal import NormalPattern, symmetric_from_upper
-from survey.solve.sparse_ldl import NotPositiveDefinite, SparseLDL
-from survey.solve.residuals import (detection_residuals, huber_rho, huber_weight,
-                                    odometry_residuals, prior_residuals)
+from survey.solve.residuals import detection_residuals, prior_residuals
 
 
 @dataclass
@@ -44,10 +46,12 @@ class BAResult:
     landmarks: np.ndarray  # (M, 3)
     cost: float
     iterations: int
-    converged: bool
+    converged: bool  # a tolerance was met (not: the damping gave up, or max_iterations came)
     det_residuals: np.ndarray  # (K, 3) whitened, at the solution
-    history: list  # cost per iteration
+    history: list  # cost at the start and after each kept step
     depth: np.ndarray | None = None  # (M,) ceiling depths at the solution (None: h_m throughout)
+    stop_reason: str = lm.REL_TOL  # ceilnav.estimation.lm: rel_tol, step_tol, damping_gave_up,
+    # max_iterations
 
 
 def _depths(camera: Camera, g: Graph, depth=None):
@@ -74,7 +78,7 @@ def total_cost(camera: Camera, g: Graph, poses, lms, depth=None) -> float:
                             g.det_sigma_px, g.det_sigma_theta, depth, jacobians=False)
     f = float(huber_rho(np.linalg.norm(r, axis=1), g.huber_k).sum())
     if len(g.odo_i):
-        e = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info, False)
+        e = odometry_residual(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info, False)
         f += 0.5 * float(np.sum(e * e))
     if len(g.prior_lm):
         e = prior_residuals(lms, g.prior_lm, g.prior_mean, g.prior_sqrt_info)
@@ -126,7 +130,7 @@ class _Linearizer:
         groups = [(rd, np.concatenate(Jd, 2), wd)]
         E = len(g.odo_i)
         if E:
-            ro, Ji, Jj = odometry_residuals(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info)
+            ro, Ji, Jj = odometry_residual(poses, g.odo_i, g.odo_j, g.odo_delta, g.odo_sqrt_info)
             groups.append((ro, np.concatenate([Ji, Jj], 2), np.ones((E, 3))))
         else:
             groups.append((np.zeros((0, 3)), np.zeros((0, 3, 6)), np.ones((0, 3))))
@@ -162,33 +166,25 @@ class _Linearizer:
         w = np.concatenate([grp[2].ravel() for grp in groups])
         return r, J, norms, w
 
-    def normal(self, camera, poses, lms, depth=None):
-        """(H: the upper triangle of J^T W J (csc, a pattern fixed for the graph), g = J^T W r,
-        det_norms (K,)), without forming J (survey.solve.normal)."""
+    @property
+    def pattern(self) -> NormalPattern:
+        """The pattern of ``normal``'s H (computed on first use)."""
         if self._pattern is None:
             self._pattern = NormalPattern(len(self.free), self.cols)
+        return self._pattern
+
+    def normal(self, camera, poses, lms, depth=None):
+        """(H: the upper triangle of J^T W J (csc, a pattern fixed for the graph), g = J^T W r,
+        det_norms (K,)), without forming J (ceilnav.estimation.normal)."""
         groups, norms = self.blocks(camera, poses, lms, depth)
-        H, grad = self._pattern.assemble([x[1] for x in groups], [x[2] for x in groups],
-                                         [x[0] for x in groups])
+        H, grad = self.pattern.assemble([x[1] for x in groups], [x[2] for x in groups],
+                                        [x[0] for x in groups])
         return H, grad, norms
 
     @property
     def diag_index(self) -> np.ndarray:
         """(F,) positions of the diagonal in the data of ``normal``'s H."""
-        return self._pattern.diag_index
-
-
-def factorize(A):
-    """Sparse LU of a symmetric positive definite matrix: minimum degree on A^T + A, symmetric
-    mode, no pivoting (SPD needs none; 3x less fill than partial pivoting)."""
-    return splu(A.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                options=dict(SymmetricMode=True))
-
-
-def normal_equations(J, w):
-    """H = J^T W J (csc) for row weights w."""
-    Jw = sp.diags(w) @ J
-    return (J.T @ Jw).tocsc()
+        return self.pattern.diag_index
 
 
 def apply_step(g: Graph, poses, lms, dx_free, free, depth=None):
@@ -207,10 +203,7 @@ def apply_step(g: Graph, poses, lms, dx_free, free, depth=None):
 
 
 LAM_FIRST = 1e-6  # the damping tried first when a Gauss-Newton step fails (x diag(H))
-
-
-def _more_damping(lam: float) -> float:
-    return LAM_FIRST if lam < LAM_FIRST else 10.0 * lam
+DAMPING = lm.Damping.gauss_newton_first(LAM_FIRST)
 
 
 def solve_graph(camera: Camera, g: Graph, poses0, lms0, max_iterations: int = 50,
@@ -219,72 +212,41 @@ def solve_graph(camera: Camera, g: Graph, poses0, lms0, max_iterations: int = 50
     """Minimise the graph's robust cost from poses0 (N, 3), lms0 (M, 3) (see the module doc).
 
     Stops when the relative cost decrease falls below rel_tol or the largest step below step_tol
-    (metres / radians). ``progress(it, cost)`` is called per iteration.
+    (metres / radians): ``converged``; or when no damped step lowers the cost, or after
+    max_iterations: not converged (``stop_reason`` says which). ``progress(it, cost)`` is called
+    per iteration.
 
-    Damping: Gauss-Newton first (``lam0`` = 0; the front end's initial values are close), and
-    Marquardt's ``lam diag(H)`` only while a step fails to lower the cost (from LAM_FIRST,
+    The driver is ceilnav.estimation.lm, its linear-solver part QDLDL on the graph's fixed
+    pattern (ceilnav.estimation.sparse_ldl.DampedLDL: ordering and symbolic analysis once per
+    call). Damping: Gauss-Newton first (``lam0`` = 0; the front end's initial values are close),
+    and Marquardt's ``lam diag(H)`` only while a step fails to lower the cost (from LAM_FIRST,
     tenfold each time; divided by ten after each success, back to none below LAM_FIRST). Even a
     small damping slows the weakly determined directions of a long drive (the far end of a
     10,000-frame chain held only by the first pose): at 10,000 frames with squared loss
     ``lam = 1e-8`` throughout took 6 iterations where Gauss-Newton takes 4, to the same optimum.
-    The normal equations keep one pattern (``_Linearizer.normal``), so QDLDL's ordering and
-    symbolic analysis are done once per call (survey.solve.sparse_ldl).
+    A step must be a descent direction (an undamped H may be singular or indefinite) and keep
+    every variable depth positive (a cross above the camera's optical centre).
     """
     poses, lms = np.array(poses0, float), np.array(lms0, float)
     depth = _depths(camera, g)
     depth = None if depth is None else depth.copy()
     lin = _Linearizer(g)
     free = lin.free
-    lam = lam0
-    cost = total_cost(camera, g, poses, lms, depth)
-    history = [cost]
-    converged = False
-    it = 0
-    ldl = None
-    for it in range(1, max_iterations + 1):
-        U, grad, _ = lin.normal(camera, poses, lms, depth)
-        di = lin.diag_index
-        d = U.data[di].copy()
-        d = np.maximum(d, 1e-12 * max(d.max(initial=0.0), 1.0))
-        improved = False
-        for _ in range(12):
-            data = U.data.copy()
-            data[di] += lam * d
-            A = sp.csc_matrix((data, U.indices, U.indptr), shape=U.shape)
-            try:
-                ldl = SparseLDL(A) if ldl is None else ldl.update(A)
-                step = -ldl.solve(grad)
-            except NotPositiveDefinite:
-                step = None
-            # a singular or indefinite H (a direction nothing observes, undamped) gives no
-            # descent direction: damp
-            if step is None or not np.all(np.isfinite(step)) or grad @ step >= 0.0:
-                lam = _more_damping(lam)
-                continue
-            p_new, m_new, d_new = apply_step(g, poses, lms, step, free, depth)
-            if d_new is not None and np.any(d_new <= 0):
-                lam = _more_damping(lam)  # a cross above the camera's optical centre
-                continue
-            c_new = total_cost(camera, g, p_new, m_new, d_new)
-            if c_new < cost:
-                improved = True
-                break
-            lam = _more_damping(lam)
-        if not improved:
-            converged = True  # no descent possible at machine precision
-            break
-        rel = (cost - c_new) / max(cost, 1e-300)
-        poses, lms, depth, cost = p_new, m_new, d_new, c_new
-        history.append(cost)
-        lam = lam / 10.0 if lam >= 10.0 * LAM_FIRST else 0.0
-        if progress:
-            progress(it, cost)
-        if rel < rel_tol or np.abs(step).max() < step_tol:
-            converged = True
-            break
+
+    def linearize(x):
+        U, grad, _ = lin.normal(camera, *x)
+        return lm.NormalEquations(U, grad)
+
+    res = lm.minimize(
+        (poses, lms, depth), lambda x: total_cost(camera, g, *x), linearize,
+        DampedLDL(lin.pattern.diag_index), lambda x, dx: apply_step(g, *x[:2], dx, free, x[2]),
+        replace(DAMPING, initial=lam0), max_iterations, rel_tol, step_tol,
+        accept=lambda x: x[2] is None or not np.any(x[2] <= 0), descent=True, progress=progress)
+    poses, lms, depth = res.x
     rd = detection_residuals(camera, poses, lms, g.det_pose, g.det_lm, g.det_uv, g.det_theta,
                              g.det_sigma_px, g.det_sigma_theta, depth, jacobians=False)
-    return BAResult(poses, lms, cost, it, converged, rd, history, depth)
+    return BAResult(poses, lms, res.cost, res.iterations, res.converged, rd, res.history, depth,
+                    res.stop_reason)
 
 
 def information_matrix(camera: Camera, g: Graph, poses, lms, depth=None):

@@ -12,7 +12,8 @@ Factors (all residuals whitened, so the cost is a plain sum of squares, robust w
   (3,), with the Huber loss on ``|r_k|``;
 - odometry between consecutive frames i -> i', motion ``d = relative_motion(odo_i, odo_i')``:
   ``e = [R(theta_i)^T (t_i' - t_i) - d_xy, wrap_pi(theta_i' - theta_i - d_theta)]`` whitened by
-  ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.model.odometry.OdometryNoise.covariance``), squared loss;
+  ``S`` with ``S^T S = Q(d)^-1`` (``ceilnav.model.odometry.OdometryNoise.covariance``), squared loss
+  (``ceilnav.estimation.residuals``: ``odometry_residual``, ``odometry_factors``);
 - priors on crosses (anchors, existing maps): ``S (m_j - mu)``, theta wrapped modulo pi/2;
 - with depth variables, a prior toward the nominal depth (the calibration's h_m):
   ``(d_j - depth_prior[j]) / depth_prior_sigma``, with the Huber loss at ``depth_prior_k``. Tight
@@ -31,7 +32,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ceilnav.model.odometry import OdometryNoise, relative_motion
+from ceilnav.estimation.residuals import odometry_factors, sqrt_information
+
+__all__ = ["Graph", "odometry_factors", "sqrt_information"]  # the graph's odometry factors
 
 
 @dataclass
@@ -117,27 +120,3 @@ class Graph:
                        det_uv=self.det_uv[keep], det_theta=self.det_theta[keep],
                        det_sigma_px=self.det_sigma_px[keep],
                        det_sigma_theta=self.det_sigma_theta[keep])
-
-
-def sqrt_information(cov) -> np.ndarray:
-    """(E, 3, 3) S with S^T S = cov^-1 (upper triangular: the transposed Cholesky of the inverse)."""
-    info = np.linalg.inv(cov)
-    info = 0.5 * (info + np.swapaxes(info, 1, 2))
-    return np.swapaxes(np.linalg.cholesky(info), 1, 2)
-
-
-def odometry_factors(odo, noise: OdometryNoise, inflate: float = 1.0, pairs=None):
-    """Odometry factors between consecutive frames from odometry poses ``odo`` (N, 3).
-
-    Returns (i (E,), j (E,), delta (E, 3), sqrt_info (E, 3, 3)); the covariance of each motion is
-    the noise model's ``Q(delta)`` times ``inflate``.
-    """
-    odo = np.asarray(odo, float)
-    if pairs is None:
-        i = np.arange(len(odo) - 1)
-        j = i + 1
-    else:
-        i, j = np.asarray(pairs[0], int), np.asarray(pairs[1], int)
-    delta = np.array([relative_motion(odo[a], odo[b]) for a, b in zip(i, j)]).reshape(-1, 3)
-    cov = np.array([noise.covariance(d) for d in delta]).reshape(-1, 3, 3) * inflate
-    return i, j, delta, sqrt_information(cov) if len(delta) else np.zeros((0, 3, 3))

@@ -18,7 +18,11 @@ and the damped step solves ``[A_xx H_xc; H_cx A_cc] [dx; dc] = -[g_x; g_c]`` wit
 solved for the P + 1 right-hand sides ``[g_x, H_xc]``, then
 
     S_lambda = A_cc - H_xc^T A_xx^-1 H_xc,   dc = -S_lambda^-1 (g_c - H_xc^T A_xx^-1 g_x),
-    dx = -A_xx^-1 (g_x + H_xc dc).
+    dx = -A_xx^-1 (g_x + H_xc dc)
+
+(ceilnav.estimation.sparse_schur, the linear-solver part of the estimation core's
+Levenberg-Marquardt driver, ceilnav.estimation.lm). Damping: from lambda = 1e-5, tenfold up on a
+failed step, tenfold down (to 1e-12 at least) on a kept one; a step must keep every depth > 0.
 
 Observability: at lambda = 0, ``S = H_cc - H_xc^T H_xx^-1 H_xc`` is the calibration's marginal
 information with poses, crosses and depths marginalised (the gauge is the graph's: anchors or the
@@ -39,10 +43,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ceilnav.estimation import lm
+from ceilnav.estimation.normal import normal_equations
+from ceilnav.estimation.observability import marginal_covariance, undetermined
+from ceilnav.estimation.sparse_schur import DampedSchur, SchurSystem
 from ceilnav.model.calib_params import camera_from_params, params_from_camera, step_of
 from ceilnav.model.camera import Camera
-from ceilnav.estimation.observability import marginal_covariance, undetermined
-from survey.solve.ba import _Linearizer, apply_step, factorize, normal_equations, total_cost
+from survey.solve.ba import _Linearizer, apply_step, total_cost
 from survey.solve.graph import Graph
 from survey.solve.residuals import detection_residuals
 
@@ -154,41 +161,26 @@ def calibration_columns(camera: Camera, g: Graph, poses, lms, depth, names) -> n
     return out
 
 
-class _Joint:
-    """The joint normal equations at one linearisation point (see the module doc)."""
+class _Joint(SchurSystem):
+    """The joint normal equations at one linearisation point (see the module doc): a
+    SchurSystem over the free poses, crosses and depths (x) and the named parameters (c), with
+    the gradient ``g = [g_x, g_c]``."""
 
     def __init__(self, lin: _Linearizer, camera, g, poses, lms, depth, names):
         r, J, _, w = lin.linearize(camera, poses, lms, depth)
         Jc = np.zeros((len(r), len(names)))
         Jc[:3 * g.n_detections] = calibration_columns(camera, g, poses, lms, depth, names)
         WJc = w[:, None] * Jc
-        self.Hxx = normal_equations(J, w)  # (F, F) csc
-        self.Hxc = np.asarray(J.T @ WJc)  # (F, P)
-        self.Hcc = Jc.T @ WJc  # (P, P)
+        super().__init__(normal_equations(J, w),  # (F, F) csc
+                         np.asarray(J.T @ WJc),  # (F, P)
+                         Jc.T @ WJc)  # (P, P)
         self.gx = J.T @ (w * r)  # (F,)
         self.gc = Jc.T @ (w * r)  # (P,)
 
-    def marginal_information(self) -> np.ndarray:
-        """(P, P) S = H_cc - H_cx H_xx^-1 H_xc (poses, crosses, depths marginalised)."""
-        if self.Hxc.shape[1] == 0:
-            return self.Hcc
-        Y = factorize(self.Hxx).solve(self.Hxc)
-        S = self.Hcc - self.Hxc.T @ Y
-        return 0.5 * (S + S.T)
-
-    def step(self, lam: float):
-        """(dx (F,), dc (P,)): the damped step (Marquardt's diagonal scaling)."""
-        import scipy.sparse as sp
-
-        dxd = self.Hxx.diagonal().copy()
-        dxd = np.maximum(dxd, 1e-12 * max(dxd.max(), 1.0))
-        dcd = np.maximum(np.diag(self.Hcc), 1e-12 * max(np.diag(self.Hcc).max(initial=0), 1.0))
-        lu = factorize((self.Hxx + sp.diags(lam * dxd)).tocsc())
-        Y = lu.solve(np.column_stack([self.gx, self.Hxc]))  # (F, P + 1)
-        S = self.Hcc + np.diag(lam * dcd) - self.Hxc.T @ Y[:, 1:]
-        dc = -np.linalg.solve(S, self.gc - self.Hxc.T @ Y[:, 0])
-        dx = -(Y[:, 0] + Y[:, 1:] @ dc)
-        return dx, dc
+    @property
+    def gradient(self) -> np.ndarray:
+        """(F + P,) g = [g_x, g_c]."""
+        return np.concatenate([self.gx, self.gc])
 
 
 def _fix_undetermined(joint: _Joint, names, values) -> list:
@@ -198,6 +190,28 @@ def _fix_undetermined(joint: _Joint, names, values) -> list:
     idx = [SURVEY_NAMES.index(n) for n in names]
     S = joint.marginal_information()[np.ix_(idx, idx)]
     return undetermined(S, names, values)
+
+
+def _refine_pass(lin: _Linearizer, g: Graph, cam_of, x0, free, cost0, damping, max_iterations,
+                 rel_tol) -> lm.LMResult:
+    """One Levenberg-Marquardt over the state x = (poses, crosses, depths, values) with the
+    calibration parameters ``free``; values: name -> value of every SURVEY_NAMES parameter."""
+    F = len(lin.free)
+
+    def linearize(x):
+        joint = _Joint(lin, cam_of(x[3]), g, *x[:3], free)
+        return lm.NormalEquations(joint, joint.gradient)
+
+    def retract(x, dx):
+        p, m, d = apply_step(g, x[0], x[1], dx[:F], lin.free, x[2])
+        v = dict(x[3])
+        for n, dc in zip(free, dx[F:]):
+            v[n] += float(dc)
+        return p, m, d, v
+
+    return lm.minimize(x0, lambda x: total_cost(cam_of(x[3]), g, *x[:3]), linearize,
+                       DampedSchur(), retract, damping, max_iterations, rel_tol,
+                       accept=lambda x: x[2] is None or not np.any(x[2] <= 0), cost0=cost0)
 
 
 def refine_calibration(camera: Camera, g: Graph, poses, lms, depth=None,
@@ -232,40 +246,15 @@ def refine_calibration(camera: Camera, g: Graph, poses, lms, depth=None,
     fixed += _fix_undetermined(joint, [n for n in names if n not in fixed], values)
     history, it_total, converged = [cost0], 0, False
     cost = cost0
+    damping = lm.Damping(initial=lam0, floor=1e-12)
     for _ in range(3):  # refine; re-examine at the solution; refine again without what is not
         free = [n for n in names if n not in fixed]
-        cols = [SURVEY_NAMES.index(n) for n in free]
-        lam = lam0
-        converged = False
-        for _it in range(max_iterations):
-            cam = cam_of(values)
-            joint = _Joint(lin, cam, g, poses, lms, depth, free)
-            improved = False
-            for _try in range(12):
-                dx, dc = joint.step(lam)
-                p_new, m_new, d_new = apply_step(g, poses, lms, dx, lin.free, depth)
-                v_new = dict(values)
-                for n, d in zip(free, dc):
-                    v_new[n] += float(d)
-                if d_new is not None and np.any(d_new <= 0):
-                    lam *= 10.0
-                    continue
-                c_new = total_cost(cam_of(v_new), g, p_new, m_new, d_new)
-                if c_new < cost:
-                    improved = True
-                    break
-                lam *= 10.0
-            if not improved:
-                converged = True
-                break
-            rel = (cost - c_new) / max(cost, 1e-300)
-            poses, lms, depth, values, cost = p_new, m_new, d_new, v_new, c_new
-            history.append(cost)
-            it_total += 1
-            lam = max(lam / 10.0, 1e-12)
-            if rel < rel_tol:
-                converged = True
-                break
+        res = _refine_pass(lin, g, cam_of, (poses, lms, depth, values), free, cost, damping,
+                           max_iterations, rel_tol)
+        poses, lms, depth, values = res.x
+        cost, converged = res.cost, res.converged
+        history += res.history[1:]
+        it_total += res.accepted
         values["mount.theta"] = float((values["mount.theta"] + np.pi) % (2 * np.pi) - np.pi)
         joint = _Joint(lin, cam_of(values), g, poses, lms, depth, SURVEY_NAMES)
         more = _fix_undetermined(joint, free, values)

@@ -13,16 +13,20 @@ With a cross's ceiling depth as a variable (``depth_jacobian``), the pixel part 
 the model's ``dq/d depth`` (``Camera.project(get_depth_gradient=True)``), the angle part again a
 forward difference (the arms' image directions change with depth only through distortion/tilt).
 
-Odometry ``e = [R(th_i)^T (t_j - t_i) - d_xy, wrap_pi(th_j - th_i - d_th)]``:
-``de/dt_i = -R^T``, ``de/dt_j = R^T``, ``de_xy/dth_i = (e'_y, -e'_x)`` with ``e' = R^T (t_j - t_i)``,
-``de_th/dth_i = -1``, ``de_th/dth_j = 1``.
+Priors on crosses: ``S (m_j - mu)`` with the orientation wrapped modulo pi/2; the Jacobian is S.
+The odometry factor and the Huber loss are the estimation core's (ceilnav.estimation.residuals,
+ceilnav.estimation.robust).
+
+Example (see tests/test_survey_solve.py for the Jacobians against finite differences):
+    r, J_pose, J_lm = detection_residuals(camera, poses, lms, g.det_pose, g.det_lm, g.det_uv,
+                                          g.det_theta, g.det_sigma_px, g.det_sigma_theta)
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from ceilnav.model.angles import quarter_diff, wrap_pi
+from ceilnav.model.angles import quarter_diff
 from ceilnav.model.camera import Camera
 
 FD_STEP = 1e-7
@@ -97,43 +101,8 @@ def detection_residuals(camera: Camera, poses, lms, pose_idx, lm_idx, uv, theta,
     return r, J_pose, J_lm, J_d
 
 
-def odometry_residuals(poses, i, j, delta, sqrt_info, jacobians: bool = True):
-    """Whitened odometry residuals (E, 3) and Jacobians wrt pose i and pose j (E, 3, 3)."""
-    a, b = poses[i], poses[j]
-    c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
-    dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
-    px, py = c * dx + s * dy, -s * dx + c * dy
-    e = np.stack([px - delta[:, 0], py - delta[:, 1],
-                  wrap_pi(b[:, 2] - a[:, 2] - delta[:, 2])], -1)
-    r = np.einsum("nij,nj->ni", sqrt_info, e)
-    if not jacobians:
-        return r
-    n = len(a)
-    Ji = np.zeros((n, 3, 3))
-    Ji[:, 0, 0], Ji[:, 0, 1], Ji[:, 0, 2] = -c, -s, py
-    Ji[:, 1, 0], Ji[:, 1, 1], Ji[:, 1, 2] = s, -c, -px
-    Ji[:, 2, 2] = -1.0
-    Jj = np.zeros((n, 3, 3))
-    Jj[:, 0, 0], Jj[:, 0, 1] = c, s
-    Jj[:, 1, 0], Jj[:, 1, 1] = -s, c
-    Jj[:, 2, 2] = 1.0
-    return r, sqrt_info @ Ji, sqrt_info @ Jj
-
-
 def prior_residuals(lms, idx, mean, sqrt_info):
     """Whitened prior residuals (P, 3) on crosses; the Jacobian is sqrt_info itself."""
     e = lms[idx] - mean
     e[:, 2] = quarter_diff(lms[idx, 2], mean[:, 2])
     return np.einsum("nij,nj->ni", sqrt_info, e)
-
-
-def huber_rho(x, k):
-    """Huber loss of residual norms x: x^2/2 inside k, k|x| - k^2/2 outside (GTSAM's form)."""
-    x = np.abs(x)
-    return np.where(x <= k, 0.5 * x * x, k * x - 0.5 * k * k)
-
-
-def huber_weight(x, k):
-    """IRLS weight rho'(x)/x of the Huber loss."""
-    x = np.abs(x)
-    return np.where(x <= k, 1.0, k / np.maximum(x, 1e-300))

@@ -1,62 +1,6 @@
-"""Sparse LDL^T factorisation of the bundle adjustment's normal equations (QDLDL).
+"""The bundle adjustment's sparse LDL^T (QDLDL): ``ceilnav.estimation.sparse_ldl``, re-exported
+under the survey's name."""
 
-H (the Gauss-Newton information, or H plus Levenberg-Marquardt damping) is symmetric positive
-definite with a sparsity that does not change between iterations (survey.solve.normal). QDLDL
-(the ``qdldl`` package: AMD ordering, elimination tree, then a numeric LDL^T without pivoting,
-which an SPD matrix needs none of) does the ordering and the symbolic analysis once, when the
-solver is built, and only the numeric factorisation on every ``update``: at 10,000 frames that
-is about 8 ms against SuperLU's 80 ms for a full factorisation (docs/performance.md). CHOLMOD
-would be the first choice; it is not installable on these machines.
+from ceilnav.estimation.sparse_ldl import DampedLDL, NotPositiveDefinite, SparseLDL
 
-Example:
-    >>> import numpy as np, scipy.sparse as sp
-    >>> U = sp.csc_matrix(np.array([[4.0, 1.0, 0.0], [0.0, 3.0, 1.0], [0.0, 0.0, 2.0]]))
-    >>> ldl = SparseLDL(U)
-    >>> x = ldl.solve(np.array([1.0, 2.0, 3.0]))
-    >>> bool(np.allclose((U + sp.triu(U, 1).T) @ x, [1.0, 2.0, 3.0]))
-    True
-"""
-
-from __future__ import annotations
-
-import numpy as np
-import qdldl
-import scipy.sparse as sp
-
-
-class NotPositiveDefinite(ArithmeticError):
-    """The matrix has a non-positive pivot: it is not (numerically) positive definite."""
-
-
-class SparseLDL:
-    """LDL^T of a symmetric matrix given by its upper triangle U (csc), pattern fixed.
-
-    ``update(U_new)`` refactors a matrix with the same pattern (same indices, new data);
-    ``solve(b)`` solves with the latest factor. A zero pivot (a singular matrix) raises
-    NotPositiveDefinite; QDLDL does not report negative pivots (reading D back costs as much as
-    the factorisation), so a caller that may hold an indefinite matrix checks its step (the
-    bundle adjustment keeps a step only when the cost falls).
-    """
-
-    def __init__(self, U: sp.spmatrix):
-        U = sp.csc_matrix(U)
-        self.n = U.shape[0]
-        try:
-            self._s = qdldl.Solver(U, upper=True)
-        except (ValueError, RuntimeError) as e:
-            raise NotPositiveDefinite(str(e)) from None
-
-    def update(self, U: sp.spmatrix) -> "SparseLDL":
-        try:
-            self._s.update(sp.csc_matrix(U), upper=True)
-        except (ValueError, RuntimeError) as e:
-            raise NotPositiveDefinite(str(e)) from None
-        return self
-
-    def solve(self, b: np.ndarray) -> np.ndarray:
-        """x (n,) or (n, k) with H x = b."""
-        b = np.asarray(b, float)
-        if b.ndim == 1:
-            return np.asarray(self._s.solve(b))
-        return np.column_stack([self._s.solve(np.ascontiguousarray(b[:, j]))
-                                for j in range(b.shape[1])])
+__all__ = ["DampedLDL", "NotPositiveDefinite", "SparseLDL"]

@@ -1,9 +1,10 @@
 """Compiled scatter of factor blocks into the normal equations (numba, ``cache=True``).
 
-``scatter_normal`` is ``survey.solve.normal.NormalPattern.assemble`` written as a loop: for each
-factor f and each kept pair (a, b) of its columns, ``data[dest[f, a, b]] += sum_r w_fr J_fra
-J_frb``, and ``g[col[f, a]] += sum_r w_fr J_fra r_fr``. The numpy form (``assemble_numpy``)
-is its specification; tests/test_survey_normal.py checks they agree to 1e-12.
+``scatter_normal`` is ``ceilnav.estimation.normal.NormalPattern.assemble`` written as a loop:
+for each factor f and each kept pair (a, b) of its columns,
+``data[dest[f, a, b]] += sum_r w_fr J_fra J_frb``, and ``g[col[f, a]] += sum_r w_fr J_fra r_fr``.
+The numpy form (``assemble_numpy``) is its specification; tests/test_survey_normal.py checks they
+agree to 1e-12.
 
 Example:
     >>> import numpy as np
