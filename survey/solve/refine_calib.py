@@ -28,9 +28,9 @@ Observability: at lambda = 0, ``S = H_cc - H_xc^T H_xx^-1 H_xc`` is the calibrat
 information with poses, crosses and depths marginalised (the gauge is the graph's: anchors or the
 first pose). Before the refinement and again at its solution, the parameters whose marginal sigma
 exceeds their scale (calib_params.SCALE) are fixed at the given calibration's values, one at a
-time in calib_params.FIX_ORDER (ceilnav.estimation.observability.undetermined, as `calib ceiling` does), and
-reported as not observable with the reason (``EXPLAIN``); the others get the marginal sigmas of S
-at the solution. The map's covariances stay those of the survey given the refined calibration.
+time in calib_params.FIX_ORDER (ceilnav.estimation.observability.undetermined, as `calib
+ceiling` does), and reported as not observable with the reason (``EXPLAIN``); the others get
+the marginal sigmas of S at the solution. The map's covariances stay those of the survey given the refined calibration.
 
 Example:
     ref = refine_calibration(camera, res.graph, res.poses.xyt, res.map.xyt[:m], res.depth)
