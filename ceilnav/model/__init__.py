@@ -4,7 +4,8 @@
   inverse ``unproject`` and gradients; the mount and tilt; mirroring.
 - ``se2``, ``angles``: planar poses; angles modulo 2 pi and modulo pi/2.
 - ``odometry``: relative motion and the odometry noise model.
-- ``observations``, ``factors``: a detection in the robot's frame and the planar cross factor.
+- ``observations``, ``factors``: a detection in the robot's frame; the planar cross factor and
+  the planar relative-pose algebra (``planar_between``) the odometry factor shares.
 - ``seed``: the reference derivation's closed forms (docs/conventions.md).
 - ``calib_params``: the calibration's parameter vector and ``camera_from_params``.
 
