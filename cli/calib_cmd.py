@@ -2,15 +2,20 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from cli.common import force_option, user_errors
+from cli.common import (Group, calib_option, detections_option, detector_config_option,
+                        drive_option, force_option, jobs_option, map_option, output_option,
+                        sigma_px_option, user_errors)
 from cli.config import settings_file
 
 CONFIG = "ceilnav.calib-config"  # sample_configs/calib.yaml: sections intrinsics, ceiling, check
 
 
-@click.group(help="Calibrate an upward camera: intrinsics from board images, then f, h, the "
+@click.group(cls=Group,
+             help="Calibrate an upward camera: intrinsics from board images, then f, h, the "
                   "principal point, the mount on the robot and the mirroring from known crosses.")
 @click.version_option(package_name="ceilnav")
 def main():
@@ -45,8 +50,7 @@ def main():
               type=click.FloatRange(min=0, min_open=True),
               help="Distance in metres of the points for the uncertainty map (inf: at infinity).")
 @click.option("--board-warp", is_flag=True, help="Also fit the board's deviation from flat.")
-@click.option("--jobs", default=2, show_default=True, type=click.IntRange(1, 64),
-              help="Detection worker processes.")
+@jobs_option(help="Detection worker processes", default=2)
 @force_option
 @user_errors
 @settings_file(CONFIG, ["board_text", "spacing_m", "model", "dictionary", "marker_ratio",
@@ -134,33 +138,26 @@ def _detections(drive, path, detector_config=None):
 
 
 @main.command("ceiling")
-@click.option("--drive", "drive_dir", type=click.Path(),
-              help="Drive folder (frames.csv, odometry.csv) under known crosses, with "
+@drive_option(help="Drive folder (frames.csv, odometry.csv) under known crosses, with "
                    "rotations in place and some straight driving.")
-@click.option("--map", "map_path", type=click.Path(),
-              help="Map of the known crosses (ceilnav.map YAML).")
+@map_option(help="Map of the known crosses (ceilnav.map YAML).")
 @click.option("--intrinsics", "intrinsics_path", type=click.Path(),
               help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml. Without "
                    "it a pinhole is fitted (f/h and the principal point).")
-@click.option("--detections", "detections_path", type=click.Path(),
-              help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
+@detections_option(help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
 @click.option("--image-size", "image_size", metavar="WxH",
               help="Image size in pixels, needed without --intrinsics when the drive's images "
                    "are not the camera's (e.g. placeholders).")
-@click.option("--detector-config", type=click.Path(),
-              help="Detector settings (sample_configs/detector.yaml), when detecting.")
-@click.option("--sigma-px", default=0.2, show_default=True,
-              type=click.FloatRange(min=0, min_open=True),
-              help="Detection centre noise assumed at the start (re-estimated from the "
-                   "residuals).")
+@detector_config_option()
+@sigma_px_option(default=0.2, help="Detection centre noise assumed at the start (re-estimated "
+                                   "from the residuals).")
 @click.option("--sigma-theta-deg", default=0.3, show_default=True,
               type=click.FloatRange(min=0, min_open=True),
               help="Detection angle noise assumed at the start (re-estimated).")
 @click.option("--allow-unobservable", is_flag=True,
               help="Write the calibration even when the mount offset (mount.x, y) could not be "
                    "determined (no rotation in place): it is then fixed at 0.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
-              help="calib.yaml to write.")
+@output_option(help="calib.yaml to write.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False),
               help="Folder for report.md, report.json, residuals.png, trajectory.png (and the "
                    "check).")
@@ -169,7 +166,7 @@ def _detections(drive, path, detector_config=None):
 @settings_file(CONFIG, ["intrinsics_path", "image_size", "detector_config", "sigma_px",
                         "sigma_theta_deg", "allow_unobservable"], section="ceiling",
                required=["drive_dir", "map_path", "output"])
-def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size,
+def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
                 detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
                 report_dir, force):
     """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
@@ -189,13 +186,13 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
     drive = read_drive(drive_dir)
     known = read_map(map_path)
     intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
-    det = _detections(drive, detections_path, detector_config)
+    det = _detections(drive, det_path, detector_config)
     if len(det) == 0:
-        raise CeilnavError(f"{detections_path}: no crosses detected in the drive: nothing to "
+        raise CeilnavError(f"{det_path}: no crosses detected in the drive: nothing to "
                            "calibrate from")
     per_frame = max(len(r) for r in det.group_by_frame(drive.frame_times))
     if per_frame < 2:
-        raise CeilnavError(f"{detections_path or drive_dir}: no frame sees two crosses at once "
+        raise CeilnavError(f"{det_path or drive_dir}: no frame sees two crosses at once "
                            "(at most one per frame): calib ceiling matches pairs of crosses to "
                            "the map; drive where two or more known crosses are in view")
     try:
@@ -203,9 +200,9 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
                                 sigma_px=sigma_px, sigma_theta=np.radians(sigma_theta_deg),
                                 verbose=True)
     except CeilnavError as e:  # the library's messages name no file: say which inputs
-        if any(str(p) in str(e) for p in (drive_dir, map_path, detections_path) if p):
+        if any(str(p) in str(e) for p in (drive_dir, map_path, det_path) if p):
             raise
-        raise CeilnavError(f"{map_path} with {detections_path or drive_dir}: {e}") from None
+        raise CeilnavError(f"{map_path} with {det_path or drive_dir}: {e}") from None
     unknown = [n for n in ("mount.x", "mount.y") if n in cal.not_observable]
     if unknown and not allow_unobservable:  # fixed at 0 they would be confidently wrong
         raise CeilnavError(f"{drive_dir}: {' and '.join(unknown)} "
@@ -227,16 +224,14 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
 
 
 @main.command("check")
-@click.option("--drive", "drive_dir", type=click.Path(), help="Drive folder.")
-@click.option("--calib", "calib_path", type=click.Path(), help="calib.yaml.")
-@click.option("--map", "map_path", type=click.Path(), help="Map of the crosses.")
-@click.option("--detections", "detections_path", type=click.Path(),
-              help="Detections CSV; default: run the detector.")
+@drive_option(help="Drive folder.")
+@calib_option(help="calib.yaml.")
+@map_option(help="Map of the crosses.")
+@detections_option(help="Detections CSV; default: run the detector.")
 @click.option("--json", "json_path", type=click.Path(dir_okay=False),
               help="Also write the numbers to this JSON file.")
-@click.option("--detector-config", type=click.Path(),
-              help="Detector settings (sample_configs/detector.yaml), when detecting.")
-@click.option("--localizer-config", type=click.Path(),
+@detector_config_option()
+@click.option("--localizer-config", type=click.Path(path_type=Path),
               help="Localizer settings (sample_configs/localizer.yaml); default: the "
                    "localizer's defaults with the detection noise calib ceiling estimated.")
 @click.option("--gate-px", default=5.0, show_default=True,
@@ -246,7 +241,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
 @user_errors
 @settings_file(CONFIG, ["detector_config", "localizer_config", "gate_px"], section="check",
                required=["drive_dir", "calib_path", "map_path"])
-def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detector_config,
+def check_cmd(drive_dir, calib_path, map_path, det_path, json_path, detector_config,
               localizer_config, gate_px, force):
     """Localize a drive with the runtime localizer and report residuals and pose consistency."""
     import json
@@ -265,7 +260,7 @@ def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detec
         from ceilnav.localize.config import read_localizer_config
 
         config = read_localizer_config(localizer_config)
-    det = _detections(drive, detections_path, detector_config)
+    det = _detections(drive, det_path, detector_config)
     res = check_calibration(drive, calib, known, det, config=config, gate_px=gate_px)
     click.echo(res.table())
     if json_path:

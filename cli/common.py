@@ -5,6 +5,7 @@ from __future__ import annotations
 import functools
 import signal
 import sys
+from pathlib import Path
 
 import click
 
@@ -55,6 +56,105 @@ def install_interrupt_handlers() -> dict:
 
 def _raise_interrupt(signum, frame):
     raise Interrupted(signum)
+
+
+class OneLineUsageError(click.UsageError):
+    """A usage error (a bad flag value, a missing input) shown as one line, like every other
+    error: ``error: Invalid value for '--sigma-px': -1.0 is not in the range x>0. (see localize
+    --help)``; exit code 2."""
+
+    def show(self, file=None):
+        where = f" (see {self.ctx.command_path} --help)" if self.ctx is not None else ""
+        click.echo(f"error: {self.format_message()}{where}", file=file, err=file is None)
+
+
+def _one_line(e: click.UsageError) -> click.UsageError:
+    plain = type(e) is click.UsageError or isinstance(e, (
+        click.BadParameter, click.NoSuchOption, click.BadOptionUsage, click.BadArgumentUsage))
+    if isinstance(e, OneLineUsageError) or not plain:  # e.g. no arguments: click shows help
+        return e
+    return OneLineUsageError(e.format_message(), e.ctx)
+
+
+class _OneLineErrors:
+    """Usage errors of the command and of every subcommand beneath it as one line."""
+
+    def parse_args(self, ctx, args):
+        try:
+            return super().parse_args(ctx, args)
+        except click.UsageError as e:
+            raise _one_line(e) from None
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except click.UsageError as e:
+            raise _one_line(e) from None
+
+
+class Command(_OneLineErrors, click.Command):
+    """A click command whose usage errors are one line (``@click.command(cls=Command)``)."""
+
+
+class Group(_OneLineErrors, click.Group):
+    """A click group whose usage errors, and its subcommands', are one line
+    (``@click.group(cls=Group)``)."""
+
+    command_class = Command
+
+
+# ----------------------------------------------------------------------- the shared options
+POSITIVE = click.FloatRange(min=0, min_open=True)
+
+
+def _path_option(*decls, help: str, required: bool = False):
+    return click.option(*decls, type=click.Path(path_type=Path), required=required, help=help)
+
+
+def drive_option(help: str = "Drive folder (frames.csv, odometry.csv, images).",
+                 required: bool = False):
+    """``--drive DIR`` as ``drive_dir``."""
+    return _path_option("--drive", "drive_dir", help=help, required=required)
+
+
+def calib_option(help: str = "calib.yaml", required: bool = False):
+    """``--calib FILE`` as ``calib_path``."""
+    return _path_option("--calib", "calib_path", help=help, required=required)
+
+
+def map_option(help: str = "map.yaml", required: bool = False):
+    """``--map FILE`` as ``map_path``."""
+    return _path_option("--map", "map_path", help=help, required=required)
+
+
+def detections_option(help: str = "Detections CSV (t,u,v,theta[,sigma_px]); without it the "
+                                  "detector runs on the images.", required: bool = False):
+    """``--detections FILE`` as ``det_path``."""
+    return _path_option("--detections", "det_path", help=help, required=required)
+
+
+def detector_config_option(help: str = "Detector settings file (sample_configs/detector.yaml, "
+                                       "format ceilnav.detector-config), when detecting."):
+    """``--detector-config FILE`` as ``detector_config``."""
+    return _path_option("--detector-config", "detector_config", help=help)
+
+
+def jobs_option(help: str = "Worker processes", default: int | None = None):
+    """``--jobs N`` (N >= 1) as ``jobs``; the default None is one process per core."""
+    return click.option("--jobs", type=click.IntRange(min=1), default=default,
+                        show_default=default is not None,
+                        help=help + (" (default: one per core)." if default is None else "."))
+
+
+def sigma_px_option(help: str = "Detection centre sigma in pixels.", default: float | None = None):
+    """``--sigma-px X`` (X > 0) as ``sigma_px``."""
+    return click.option("--sigma-px", type=POSITIVE, default=default,
+                        show_default=default is not None, help=help)
+
+
+def output_option(help: str = "File to write.", required: bool = False):
+    """``-o/--output PATH`` as ``output``."""
+    return _path_option("-o", "--output", help=help, required=required)
 
 
 force_option = click.option("--force", is_flag=True, help="Overwrite existing outputs.")

@@ -1,8 +1,14 @@
-"""``--config FILE`` and ``--print-config`` for any click command, in one place.
+"""``--config FILE`` and ``--print-config`` on every command: click options mapped to settings.
 
-A settings file is YAML with a ``format`` and a ``version``; its other keys are the command's
-option names with ``_`` for ``-`` (``--sigma-theta-deg`` is ``sigma_theta_deg``). A tool with
-several commands keeps one file with a section per command::
+``--config`` means one thing everywhere: this command's settings file. A tool of several
+commands keeps one file with a section per command (``ceilnav.calib-config``,
+``ceilnav.survey-config``, ``ceilnav.export-config``), whose keys are the command's option
+names with ``_`` for ``-`` (``--sigma-theta-deg`` is ``sigma_theta_deg``); ``localize`` reads
+the localizer's own file (``ceilnav.localizer-config``, ``ceilnav.localize.config``), the one
+the robot's code loads. The detector's file is always given with ``--detector-config``.
+Reading, checking and writing the files is ``ceilnav.formats.settings``; this module only
+says which click option is which setting and of what type (from the option's click type:
+ranges, choices, ``nargs``, flags)::
 
     format: ceilnav.calib-config
     version: 1
@@ -12,12 +18,7 @@ several commands keeps one file with a section per command::
       model: opencv8
 
 Precedence, per setting: a flag given on the command line (or its environment variable) wins,
-then the file, then the option's default (``click.Context.get_parameter_source`` tells which).
-Values in the file are checked with the option's own click type (ranges, choices, ``nargs``)
-and must be YAML numbers for numeric options and ``true``/``false`` for flags; an unknown key,
-in any section of the tool, is an error (a typo should not pass silently). Every failure is a
-``FormatError`` naming the file and the key.
-
+then the file, then the default (``click.Context.get_parameter_source`` tells which).
 ``--print-config`` prints the effective settings as a settings file (it reads back to the same
 settings) and exits before any input is read, so required inputs are checked only after it.
 
@@ -32,57 +33,69 @@ Example:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import inspect
 import math
 from pathlib import Path
 
 import click
-import yaml
 from click.core import ParameterSource
 
+from ceilnav.detect.settings import FORMAT as DETECTOR_FORMAT
 from ceilnav.errors import FormatError
-from ceilnav.formats.validate import (check_format, check_known_keys, describe, expect_mapping,
-                                      load_yaml_mapping)
+from ceilnav.formats.settings import (Choice, Custom, Flag, Integer, Number, Numbers,
+                                      SettingsFormat, Text, dump_settings, read_settings)
+from ceilnav.localize.config import FORMAT as LOCALIZER_FORMAT
 
 VERSION = 1
 _EXPLICIT = (ParameterSource.COMMANDLINE, ParameterSource.ENVIRONMENT, ParameterSource.PROMPT)
-SECTIONS: dict = {}  # format -> section -> (parameter names, the command's click params)
+TOOLS: dict = {}  # a tool's format name -> section -> (parameter names, the command's params)
+# what to do with a file of another format given to --config
+HINTS = {DETECTOR_FORMAT: "a detector settings file is given with --detector-config",
+         LOCALIZER_FORMAT: "a localizer settings file is given to localize --config or to "
+                           "--localizer-config"}
 
 
-def section_keys(fmt: str) -> dict:
-    """section -> the setting keys of every command registered for the format ``fmt``."""
-    out = {}
-    for sec, (names, params) in SECTIONS.get(fmt, {}).items():
-        by_name = {p.name: p for p in params}
-        out[sec] = tuple(setting_key(by_name[n]) for n in names if n in by_name)
-    return out
-
-
-def settings_file(fmt: str, keys, section: str | None = None, required=()):
+def settings_file(fmt, keys=None, section: str | None = None, required=()):
     """Decorator: add ``--config`` and ``--print-config`` to a click command (see the module).
 
-    fmt:      the settings file's ``format``, e.g. ``ceilnav.survey-config``.
+    fmt:      a tool's format name (``ceilnav.survey-config``): its section ``section`` holds
+              the options ``keys``; or a ``SettingsFormat`` of ceilnav (the localizer's), whose
+              keys are its own and the options of the same name override them.
     keys:     the parameter names that are settings (their click options must exist).
-    section:  the command's section in a multi-command tool's file (None: top level).
+    section:  the command's section in a tool's file (None: the top level).
     required: parameter names that must be set (by a flag or the file) unless --print-config.
 
+    A command with a ``settings`` parameter receives the effective settings ({key: value}).
     Apply it below ``user_errors`` so its errors print as one line.
     """
-    keys = tuple(keys)
+    keys = tuple(keys or ())
 
     def deco(fn):
+        wants_settings = "settings" in inspect.signature(fn).parameters
+
         @functools.wraps(fn)
         def wrapper(*args, config_path=None, print_config=False, **kw):
             ctx = click.get_current_context()
-            params = {p.name: p for p in ctx.command.params}
+            form = resolve(fmt)
+            types = form.sections[section]
+            opts = {setting_key(p): p for p in ctx.command.params
+                    if isinstance(p, click.Option) and setting_key(p) in types}
+            explicit = {k: kw[p.name] for k, p in opts.items()
+                        if ctx.get_parameter_source(p.name) in _EXPLICIT}
+            given = {}
             if config_path is not None:
-                for name, value in read_settings(config_path, fmt, section, params).items():
-                    if ctx.get_parameter_source(name) not in _EXPLICIT:
-                        kw[name] = value
+                given = read_settings(config_path, form).get(section, {})
+                given = {k: _as_click(opts.get(k), v, ctx, config_path, section, k)
+                         for k, v in given.items()}
+            values = {**form.defaults(section), **given, **explicit}
+            for k, p in opts.items():
+                kw[p.name] = values[k]
             if print_config:
-                values = {setting_key(params[k]): kw[k] for k in keys}
-                click.echo(dump_settings(fmt, section, values), nl=False)
+                click.echo(dump_settings(form, {section: values}), nl=False)
                 ctx.exit(0)
+            params = {p.name: p for p in ctx.command.params}
             missing = [params[n] for n in required if kw.get(n) is None]
             if missing:
                 raise click.UsageError("missing " + ", ".join(
@@ -90,21 +103,46 @@ def settings_file(fmt: str, keys, section: str | None = None, required=()):
                     p.human_readable_name for p in missing) + (
                     " (give it as a flag or in the --config file)" if any(
                         p.name in keys for p in missing) else ""))
+            if wants_settings:
+                kw["settings"] = values
             return fn(*args, **kw)
 
+        name = fmt if isinstance(fmt, str) else fmt.name
         wrapper = click.option("--print-config", is_flag=True,
                                help="Print the effective settings (a --config file) and exit."
                                )(wrapper)
-        where = f" (section {section}:)" if section else ""
+        where = f", section {section}:" if section else ""
         wrapper = click.option("--config", "config_path", type=click.Path(path_type=Path),
-                               help=f"Settings file, format {fmt}{where}; flags override it "
-                                    f"(sample_configs/).")(wrapper)
-        # the command's options, once click has collected them all (the list is shared by
-        # functools.wraps and click.option through the decorators above this one)
-        SECTIONS.setdefault(fmt, {})[section] = (keys, wrapper.__click_params__)
+                               help=f"This command's settings file (format {name}{where}; "
+                                    f"sample_configs/); flags given win over it.")(wrapper)
+        if isinstance(fmt, str):
+            # the command's options, once click has collected them all (the list is shared by
+            # functools.wraps and click.option through the decorators above this one)
+            TOOLS.setdefault(fmt, {})[section] = (keys, wrapper.__click_params__)
         return wrapper
 
     return deco
+
+
+def resolve(fmt) -> SettingsFormat:
+    """The SettingsFormat of ``fmt``: a tool's, every registered command's section typed by its
+    click options; or ceilnav's own, with the hints for files of another format."""
+    if not isinstance(fmt, str):
+        return dataclasses.replace(fmt, hints={**HINTS, **fmt.hints})
+    sections = {}
+    for sec, (names, params) in TOOLS.get(fmt, {}).items():
+        by_name = {p.name: p for p in params}
+        defaults = _defaults(params)
+        sections[sec] = {setting_key(by_name[n]): setting_type(by_name[n], defaults[n])
+                         for n in names if n in by_name}
+    return SettingsFormat(fmt, VERSION, sections, hints=dict(HINTS))
+
+
+def _defaults(params) -> dict:
+    """{parameter name: the value a command gets without the flag} (click resolves them)."""
+    ctx = click.Command("defaults", params=list(params)).make_context(
+        "defaults", [], resilient_parsing=True)
+    return dict(ctx.params)
 
 
 def setting_key(param: click.Parameter) -> str:
@@ -112,114 +150,56 @@ def setting_key(param: click.Parameter) -> str:
     return max(param.opts, key=len).lstrip("-").replace("-", "_")
 
 
-def read_settings(path, fmt: str, section: str | None, params: dict) -> dict:
-    """The settings of one command from a settings file, each converted by its click option;
-    returned by parameter name."""
-    doc = load_yaml_mapping(path)
-    check_format(doc, path, fmt, VERSION)
-    known = section_keys(fmt)
-    if section is None:
-        check_known_keys(doc, path, known.get(None, ()))
-        body, prefix = doc, ""
-    else:
-        check_known_keys(doc, path, [s for s in known if s is not None])
-        for other, other_keys in known.items():
-            if other is not None and doc.get(other) is not None:
-                sub = expect_mapping(doc[other], path, other)
-                unknown = sorted(set(sub) - set(other_keys))
-                if unknown:
-                    raise FormatError(path, f"{other}.{unknown[0]}",
-                                      f"one of {', '.join(other_keys)}", repr(unknown[0]))
-        body, prefix = doc.get(section) or {}, f"{section}."
-    by_key = {setting_key(p): p for p in params.values()}
-    return {by_key[k].name: convert(v, by_key[k], path, prefix + k) for k, v in body.items()}
-
-
-def convert(value, param: click.Parameter, path, key: str):
-    """A YAML value as the click option ``param`` would have parsed it; FormatError if not."""
-    if value is None:
-        if _default(param) is None:
-            return None
-        raise FormatError(path, key, _kind(param), "null")
+def setting_type(param: click.Parameter, default):
+    """The settings value type of a click option (``ceilnav.formats.settings``): its click
+    type's ranges and choices, a list for ``nargs`` > 1; null allowed when the default is
+    None."""
+    nullable = default is None
+    if getattr(param, "is_flag", False) or isinstance(param.type, click.types.BoolParamType):
+        return Flag(default=default)
+    one = _scalar_type(param.type, default if param.nargs == 1 else None)
     if param.nargs != 1:
-        if not isinstance(value, list) or len(value) != param.nargs:
-            raise FormatError(path, key, f"a list of {param.nargs} {_kind(param, one=True)}s",
-                              describe(value))
-        return tuple(_one(v, param, path, f"{key}[{i}]") for i, v in enumerate(value))
-    return _one(value, param, path, key)
+        return Numbers(param.nargs, one, nullable=nullable, default=default)
+    return dataclasses.replace(one, nullable=nullable, default=default)
 
 
-def _default(param):
-    """The option's default, None when it has none (click 8.3+ marks that with a sentinel)."""
-    d = param.default
-    return None if d is None or type(d).__name__ == "Sentinel" else d
-
-
-def _one(value, param, path, key):
-    t = param.type
-    numeric = isinstance(t, (click.types.FloatParamType, click.types.IntParamType))
-    if isinstance(t, click.types.BoolParamType) or getattr(param, "is_flag", False):
-        if not isinstance(value, bool):
-            raise FormatError(path, key, "true or false", describe(value))
-        return value
-    if numeric:
-        is_int = isinstance(t, click.types.IntParamType)
-        ok = isinstance(value, int) if is_int else isinstance(value, (int, float))
-        if isinstance(value, bool) or not ok:
-            raise FormatError(path, key, _kind(param, one=True), describe(value))
-        if isinstance(value, float) and not math.isfinite(value) and not (
-                value == math.inf and _default(param) == math.inf):
-            raise FormatError(path, key, "a finite number", describe(value))
-    elif type(t).__module__.startswith("click.") and not isinstance(value, str):
-        # click's own string-like types; a project ParamType checks its own values
-        raise FormatError(path, key, _kind(param, one=True), describe(value))
-    try:
-        return t.convert(value, param, None)
-    except click.BadParameter as e:
-        raise FormatError(path, key, _kind(param, one=True),
-                          f"{describe(value)} ({e.message})") from None
-    except (OverflowError, ValueError) as e:
-        raise FormatError(path, key, _kind(param, one=True), describe(value)) from e
-
-
-def _kind(param, one=False) -> str:
-    t = param.type
-    if isinstance(t, click.types.BoolParamType) or getattr(param, "is_flag", False):
-        return "true or false"
+def _scalar_type(t: click.ParamType, default):
+    inf = isinstance(default, float) and default == math.inf
     if isinstance(t, click.Choice):
-        return "one of " + ", ".join(map(str, t.choices))
-    if isinstance(t, (click.FloatRange, click.IntRange)):
-        return f"a number {t._describe_range()}"
+        return Choice(tuple(t.choices))
+    if isinstance(t, click.FloatRange):
+        return Number(min=t.min, max=t.max, min_open=t.min_open, max_open=t.max_open,
+                      allow_inf=inf)
+    if isinstance(t, click.IntRange):
+        lo = None if t.min is None else t.min + int(t.min_open)
+        hi = None if t.max is None else t.max - int(t.max_open)
+        return Integer(min=lo, max=hi)
     if isinstance(t, click.types.IntParamType):
-        return "an integer"
+        return Integer()
     if isinstance(t, click.types.FloatParamType):
-        return "a number"
-    if not type(t).__module__.startswith("click."):
-        return getattr(t, "expected", t.name)
-    return "a string"
+        return Number(allow_inf=inf)
+    if not type(t).__module__.startswith("click."):  # a project ParamType checks its values
+        return Custom(convert=functools.partial(_click_convert, t),
+                      expected=getattr(t, "expected", t.name))
+    return Text()
 
 
-def dump_settings(fmt: str, section: str | None, values: dict) -> str:
-    """The settings as a settings file's text (tuples as lists, paths as strings)."""
-    def plain(v):
-        if isinstance(v, tuple):
-            return [plain(x) for x in v]
-        if isinstance(v, Path):
-            return str(v)
-        return v
-
-    body = {k: plain(v) for k, v in values.items()}
-    doc = {"format": fmt, "version": VERSION}
-    doc.update({section: body} if section else body)
-    return yaml.dump(doc, Dumper=_Dumper, sort_keys=False)
+def _click_convert(t: click.ParamType, value):
+    try:
+        return t.convert(value, None, None)
+    except click.BadParameter as e:
+        raise ValueError(e.message) from None
 
 
-class _Dumper(yaml.SafeDumper):
-    """Block mappings, lists of numbers on one line: ``odometry_alpha: [0.002, 0.0005, ...]``."""
+def _as_click(param, value, ctx, path, section, key):
+    """A checked value from the file as the command receives it (a Path for a path option)."""
+    if param is None or value is None:
+        return value
+    try:
+        return param.type_cast_value(ctx, value)
+    except click.BadParameter as e:
+        raise FormatError(path, f"{section}.{key}" if section else key, "a valid value",
+                          f"{value!r} ({e.message})") from None
 
 
-_Dumper.add_representer(list, lambda d, v: d.represent_sequence(
-    "tag:yaml.org,2002:seq", v, flow_style=True))
-
-
-__all__ = ["settings_file", "read_settings", "dump_settings", "convert", "setting_key", "SECTIONS"]
+__all__ = ["settings_file", "resolve", "setting_key", "setting_type", "TOOLS", "HINTS"]

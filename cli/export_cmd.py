@@ -10,7 +10,7 @@ from pathlib import Path
 
 import click
 
-from cli.common import force_option, user_errors
+from cli.common import Group, force_option, user_errors
 from cli.config import settings_file
 
 _in = click.Path(path_type=Path)
@@ -55,15 +55,12 @@ class Numbers(click.ParamType):
                       param, ctx)
 
 
-@click.group(name="ceilnav-export",
+@click.group(name="ceilnav-export", cls=Group,
              help="Convert ceilnav files to and from other tools' formats: ROS camera_info, "
                   "TUM trajectories (evo), CSV and GeoJSON maps.")
 @click.version_option(package_name="ceilnav")
 def main():
     pass
-
-
-export = main  # the group under the name the lead registers
 
 
 @main.command("camera-info", help="Write the lens of CALIB (calib.yaml) as a ROS camera_info "

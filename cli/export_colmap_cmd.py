@@ -6,21 +6,22 @@ from pathlib import Path
 
 import click
 
-from cli.common import force_option, user_errors
+from cli.common import (Command, calib_option, detections_option, drive_option, force_option,
+                        map_option, user_errors)
 
 _in = click.Path(path_type=Path)
 
 
-@click.command("colmap", help="Write a drive's poses, the map's crosses and the detections as a "
-                              "COLMAP model (cameras, images, 3-D points of the cross centres "
-                              "and arm tips) that COLMAP's GUI and pycolmap open.")
-@click.option("--drive", "drive_dir", type=_in, required=True, help="Drive folder.")
-@click.option("--calib", "calib_path", type=_in, required=True, help="calib.yaml")
-@click.option("--map", "map_path", type=_in, required=True, help="map.yaml (survey solve).")
+@click.command("colmap", cls=Command,
+               help="Write a drive's poses, the map's crosses and the detections as a COLMAP "
+                    "model (cameras, images, 3-D points of the cross centres and arm tips) "
+                    "that COLMAP's GUI and pycolmap open.")
+@drive_option(help="Drive folder.", required=True)
+@calib_option(required=True)
+@map_option(help="map.yaml (survey solve).", required=True)
 @click.option("--poses", "poses_path", type=_in, required=True,
               help="poses.csv of this drive (survey solve --poses, or localize).")
-@click.option("--detections", "det_path", type=_in, required=True,
-              help="Detections CSV of this drive (survey detect).")
+@detections_option(help="Detections CSV of this drive (survey detect).", required=True)
 @click.option("--arm-length", type=click.FloatRange(min=0), default=0.2, show_default=True,
               help="Cross tip-to-tip length (m) for the arm-tip points; 0 leaves them out.")
 @click.option("--binary", is_flag=True, help="COLMAP's binary model instead of text.")

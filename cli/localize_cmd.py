@@ -2,52 +2,41 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import click
 import numpy as np
-import yaml
 from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats import read_calib, read_detections, read_drive, read_map, write_poses
 from ceilnav.formats.atomic import check_writable
-from ceilnav.localize.drive import localize_drive, with_detection_noise
-from ceilnav.localize.localizer import LocalizerConfig
-from ceilnav.localize.config import config_to_dict, read_localizer_config
-from cli.common import detect_with_progress, force_option, user_errors
+from ceilnav.localize.config import SETTINGS, config_from_settings
+from ceilnav.localize.drive import localize_drive
+from cli.common import (Command, calib_option, detect_with_progress, detections_option,
+                        detector_config_option, drive_option, force_option, map_option,
+                        output_option, sigma_px_option, user_errors)
+from cli.config import settings_file
 
 
-@click.command(help="Localize every frame of a drive against a map of identical crosses, with "
+@click.command(cls=Command,
+               help="Localize every frame of a drive against a map of identical crosses, with "
                     "the same localizer the robot runs. Writes poses.csv (t, x, y, theta, "
                     "status, covariance).")
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=False,
-              help="Drive folder (frames.csv, optional odometry.csv, images).")
-@click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
-@click.option("--map", "map_path", type=click.Path(path_type=Path), help="map.yaml")
-@click.option("--detections", "det_path", type=click.Path(path_type=Path),
-              help="Detections CSV (t,u,v,theta); without it the detector runs on the images.")
-@click.option("-o", "--output", type=click.Path(path_type=Path), help="poses.csv to write.")
-@click.option("--config", "config_path", type=click.Path(path_type=Path),
-              help="Localizer settings (sample_configs/localizer.yaml).")
-@click.option("--detector-config", type=click.Path(path_type=Path),
-              help="Detector settings (sample_configs/detector.yaml), when detecting.")
-@click.option("--sigma-px", type=float, help="Detection centre sigma in pixels (overrides config).")
-@click.option("--print-config", is_flag=True, help="Print the effective settings and exit.")
+@drive_option(help="Drive folder (frames.csv, optional odometry.csv, images).")
+@calib_option()
+@map_option()
+@detections_option(help="Detections CSV (t,u,v,theta); without it the detector runs on the "
+                        "images.")
+@output_option(help="poses.csv to write.")
+@detector_config_option()
+@sigma_px_option(help="Detection centre sigma in pixels (a sigma_px column of the detections "
+                      "wins; default: the settings file's, else 0.3).")
 @force_option
 @click.version_option(package_name="ceilnav")
 @user_errors
-def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
-         sigma_px, print_config, force):
-    config = read_localizer_config(config_path) if config_path else None
-    config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
-    if print_config:
-        click.echo(yaml.safe_dump(config_to_dict(config), sort_keys=False), nl=False)
-        return
-    missing = [n for n, v in (("--drive", drive_dir), ("--calib", calib_path),
-                              ("--map", map_path), ("-o", output)) if v is None]
-    if missing:
-        raise click.UsageError(f"missing {', '.join(missing)}")
+@settings_file(SETTINGS, required=["drive_dir", "calib_path", "map_path", "output"])
+def main(drive_dir, calib_path, map_path, det_path, output, detector_config, sigma_px, force,
+         settings):
+    config = config_from_settings(settings)
     check_writable(output, force)  # fail before the work, not after
     drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
     if det_path is None:

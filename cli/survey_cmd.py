@@ -9,7 +9,8 @@ from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
 from ceilnav.formats.atomic import atomic_write_text
-from cli.common import force_option, user_errors
+from cli.common import (Group, calib_option, detector_config_option, drive_option, force_option,
+                        jobs_option, output_option, user_errors)
 from cli.config import settings_file
 from cli.survey_solve_cmd import CONFIG, solve
 
@@ -17,8 +18,8 @@ from cli.survey_solve_cmd import CONFIG, solve
 DEMO_MARKER = ".ceilnav-demo"
 
 
-@click.group(help="Survey a building's identical ceiling crosses (x, y, theta) by bundle "
-                  "adjustment over a robot drive, and check the result.")
+@click.group(cls=Group, help="Survey a building's identical ceiling crosses (x, y, theta) by "
+                             "bundle adjustment over a robot drive, and check the result.")
 @click.version_option(package_name="ceilnav")
 def main():
     pass
@@ -59,8 +60,7 @@ def demo(out, seed, force):
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=5.0,
               show_default=True, help="Frames per second.")
 @click.option("--mirrored", is_flag=True, help="A flipped image (the driver's flip option).")
-@click.option("--jobs", type=click.IntRange(1, 64), default=None,
-              help="Rendering processes (default: 2).")
+@jobs_option(help="Rendering processes")
 @force_option
 @user_errors
 @settings_file(CONFIG, ["seed", "fps", "mirrored", "jobs"], section="simulate",
@@ -81,51 +81,51 @@ main.add_command(__import__("cli.survey_report_cmd", fromlist=["report"]).report
 
 @main.command(help="Detect the crosses in every frame of a drive (in parallel, with progress) "
                    "and write detections.csv (t, u, v, theta, sigma_px, score).")
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path))
-@click.option("--calib", "calib_path", type=click.Path(path_type=Path),
-              help="calib.yaml: with it, centres are fitted in the undistorted ceiling plane.")
-@click.option("--config", "config_path", type=click.Path(path_type=Path),
-              help="Detector settings (sample_configs/detector.yaml, format "
-                   "ceilnav.detector-config).")
-@click.option("--print-config", is_flag=True,
-              help="Print the effective detector settings (in pixels; sizes in metres need "
-                   "--calib) and exit.")
-@click.option("-o", "--output", type=click.Path(path_type=Path))
+@drive_option()
+@calib_option(help="calib.yaml: with it, centres are fitted in the undistorted ceiling plane.")
+@detector_config_option(help="Detector settings file (sample_configs/detector.yaml, format "
+                             "ceilnav.detector-config); without it the crosses' sizes and "
+                             "polarity are measured on a sample of the frames.")
+@click.option("--print-detector-config", is_flag=True,
+              help="Print the detector settings a run would use (the --detector-config file's, "
+                   "in pixels, sizes in metres need --calib; else measured on --drive's frames) "
+                   "as a detector settings file, and exit.")
+@output_option(help="detections.csv to write.")
 @click.option("--debug-dir", type=click.Path(path_type=Path),
               help="Write every frame with its detections drawn here.")
-@click.option("--jobs", type=click.IntRange(1, 64), default=None,
-              help="Processes (default: the cores, up to 2).")
+@jobs_option(help="Detection processes")
 @force_option
 @user_errors
-def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, jobs, force):
+@settings_file(CONFIG, ["detector_config", "jobs"], section="detect")
+def detect(drive_dir, calib_path, detector_config, print_detector_config, output, debug_dir,
+           jobs, force):
     from ceilnav.formats import read_calib, read_drive, write_detections
     from ceilnav.formats.atomic import check_writable
     from cli.common import detect_with_progress
 
-    if print_config:
-        import yaml
-
+    if print_detector_config:
         from ceilnav.detect.config import DetectorConfig
-        from ceilnav.detect.settings import config_to_dict, read_detector_config
+        from ceilnav.detect.settings import dump_detector_config, read_detector_config
 
         calib = read_calib(calib_path) if calib_path else None
-        if config_path:
-            cfg = read_detector_config(config_path, None if calib is None else calib.camera)
-        elif drive_dir:  # what a run without --config would use: sizes measured on the drive
+        if detector_config:
+            cfg = read_detector_config(detector_config, None if calib is None else calib.camera)
+        elif drive_dir:  # what a run without settings would use: sizes measured on the drive
             from ceilnav.detect.drive import config_for_drive
 
             cfg, _ = config_for_drive(read_drive(drive_dir), calib)
         else:
             cfg = DetectorConfig()
-        click.echo(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), nl=False)
+        click.echo(dump_detector_config(cfg), nl=False)
         return
-    missing = [n for n, v in (("--drive", drive_dir), ("-o", output)) if v is None]
+    missing = [n for n, v in (("--drive", drive_dir), ("--output", output)) if v is None]
     if missing:
         raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)
     drive = read_drive(drive_dir)
     calib = read_calib(calib_path) if calib_path else None
-    det = detect_with_progress(drive, calib, config_path, jobs, debug_dir, or_detections=False)
+    det = detect_with_progress(drive, calib, detector_config, jobs, debug_dir,
+                               or_detections=False)
     write_detections(output, det, force=force)
     per = len(det) / max(len(drive), 1)
     click.echo(f"{len(drive)} frames: {len(det)} crosses ({per:.1f} per frame) -> {output}"

@@ -7,20 +7,19 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from cli.common import detect_with_progress, force_option, user_errors
+from cli.common import (Command, calib_option, detect_with_progress, detections_option,
+                        drive_option, force_option, user_errors)
 
 
-@click.command("report", help="Check a map against a drive: relocalize every frame with the "
-                              "runtime localizer, plot the map, the residuals per cross, the "
-                              "observation counts and the flagged crosses; writes "
-                              "OUTDIR/report.html (self-contained) and its PNGs.")
+@click.command("report", cls=Command,
+               help="Check a map against a drive: relocalize every frame with the runtime "
+                    "localizer, plot the map, the residuals per cross, the observation counts "
+                    "and the flagged crosses; writes OUTDIR/report.html (self-contained) and "
+                    "its PNGs.")
 @click.argument("map_path", metavar="MAP.yaml", type=click.Path(path_type=Path))
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=True,
-              help="Drive folder (frames.csv, odometry.csv, images).")
-@click.option("--calib", "calib_path", type=click.Path(path_type=Path), required=True,
-              help="calib.yaml")
-@click.option("--detections", "det_path", type=click.Path(path_type=Path),
-              help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
+@drive_option(required=True)
+@calib_option(required=True)
+@detections_option()
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path),
               help="True poses (poses.csv) for the error statistics; default: a simulated "
                    "drive's truth/poses.csv when there is one.")

@@ -9,12 +9,14 @@ import numpy as np
 from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
-from cli.common import detect_with_progress, force_option, user_errors
+from cli.common import (POSITIVE, Command, calib_option, detect_with_progress, detections_option,
+                        detector_config_option, drive_option, force_option, jobs_option,
+                        output_option, sigma_px_option, user_errors)
 from cli.config import settings_file
 
 
-CONFIG = "ceilnav.survey-config"  # sample_configs/survey.yaml: sections solve, simulate, demo
-_pos = click.FloatRange(min=0, min_open=True)
+CONFIG = "ceilnav.survey-config"  # sample_configs/survey.yaml: solve, detect, simulate, demo
+_pos = POSITIVE
 _prob = click.FloatRange(0, 1, min_open=True, max_open=True)
 # the defaults of survey.solve.SurveyOptions (tests/test_cli_config.py checks they agree)
 SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_alpha",
@@ -24,17 +26,14 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
                   "refine_existing", "pose_covariances", "refine_calib", "jobs"]
 
 
-@click.command("solve", help="Survey the building's crosses (x, y, theta, covariance) from a drive "
-                             "by bundle adjustment over every pose and cross; writes a map.")
-@click.option("--drive", "drive_dir", type=click.Path(path_type=Path),
-              help="Drive folder (frames.csv, odometry.csv, images).")
-@click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
-@click.option("--detections", "det_path", type=click.Path(path_type=Path),
-              help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
-@click.option("--detector-config", type=click.Path(path_type=Path),
-              help="Detector settings (sample_configs/detector.yaml), when detecting.")
-@click.option("--jobs", type=click.IntRange(1, 64), default=None,
-              help="Detection processes (default: the cores, up to 2).")
+@click.command("solve", cls=Command,
+               help="Survey the building's crosses (x, y, theta, covariance) from a drive by "
+                    "bundle adjustment over every pose and cross; writes a map.")
+@drive_option()
+@calib_option()
+@detections_option()
+@detector_config_option()
+@jobs_option(help="Detection processes")
 @click.option("--anchors", "anchors_path", type=click.Path(path_type=Path),
               help="A ceilnav.map of known crosses in the building's frame (the gauge).")
 @click.option("--map", "existing_path", type=click.Path(path_type=Path),
@@ -46,14 +45,14 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
                    "the map; what the drive does not determine is kept and reported.")
 @click.option("--calib-out", "calib_out", type=click.Path(path_type=Path),
               help="With --refine-calib: write the refined calib.yaml (sigmas, not_observable).")
-@click.option("-o", "--output", type=click.Path(path_type=Path), help="map.yaml to write.")
+@output_option(help="map.yaml to write.")
 @click.option("--poses", "poses_path", type=click.Path(path_type=Path),
               help="Also write the solved robot poses (poses.csv).")
 @click.option("--pose-covariances", is_flag=True, help="With --poses: fill the covariance columns.")
 @click.option("--report", "report_dir", type=click.Path(path_type=Path),
               help="Folder for summary.txt, landmarks.csv and map.png.")
-@click.option("--sigma-px", type=_pos, default=0.3, show_default=True,
-              help="Detection centre sigma in pixels (a sigma_px column of the detections wins).")
+@sigma_px_option(default=0.3, help="Detection centre sigma in pixels (a sigma_px column of the "
+                                   "detections wins).")
 @click.option("--sigma-theta-deg", type=_pos, default=0.5, show_default=True,
               help="Image-angle sigma of a detection in degrees.")
 @click.option("--odometry-alpha", type=click.FloatRange(min=0), nargs=4,

@@ -1,4 +1,4 @@
-"""The detector's settings file (YAML, ``format: ceilnav.detector-config``).
+"""The detector's settings file (``format: ceilnav.detector-config``), read without click.
 
     format: ceilnav.detector-config
     version: 1
@@ -15,49 +15,45 @@
     min_edge_fraction: 0.6
     border_margin_px: 2
 
-Every key is optional; unknown keys are an error. Without a settings file the tools that run the
-detector measure the size ranges and the polarity on a sample of the drive's frames
-(``ceilnav.detect.autosize``); ``survey detect --drive DIR --print-config`` prints them as a file
-in this form.
+Every key is optional; unknown keys are an error. The file is one of the settings files of
+``ceilnav.formats.settings`` (``SETTINGS`` describes it); the commands that run the detector
+read it with ``--detector-config``. Without one they measure the size ranges and the polarity on
+a sample of the drive's frames (``ceilnav.detect.autosize``);
+``survey detect --drive DIR --print-detector-config`` prints them as a file in this form.
+
+Example:
+    >>> cfg = config_from_settings({"arm_length_px": (30.0, 90.0), "polarity": "dark"})
+    >>> cfg.arm_length_px, cfg.polarity
+    ((30.0, 90.0), 'dark')
+    >>> config_to_settings(cfg)["arm_length_px"]
+    (30.0, 90.0)
 """
 
 from __future__ import annotations
 
 from dataclasses import fields
 
-from ceilnav.detect.config import DetectorConfig
+from ceilnav.detect.config import POLARITY, DetectorConfig
 from ceilnav.errors import FormatError
-from ceilnav.formats.validate import (check_format, check_known_keys, expect_number,
-                                      load_yaml_mapping)
+from ceilnav.formats.settings import (Choice, Number, Numbers, SettingsFormat, dump_settings,
+                                      read_settings)
 
 FORMAT = "ceilnav.detector-config"
 _SCALARS = ("threshold_offset", "min_contrast", "max_residual_px", "min_edge_fraction",
             "border_margin_px")
 _PAIRS = ("arm_length_px", "width_ratio", "arm_width_px")
-KEYS = ("polarity", "arm_length_m", "arm_width_m") + _SCALARS + _PAIRS
+_pos = Number(min=0, min_open=True)
+SETTINGS = SettingsFormat(FORMAT, 1, {None: {
+    "polarity": Choice(POLARITY), "arm_length_m": _pos, "arm_width_m": _pos,
+    **{k: _pos for k in _SCALARS}, **{k: Numbers(2, _pos) for k in _PAIRS}}})
+KEYS = tuple(SETTINGS.sections[None])
 
 
-def read_detector_config(path, camera=None) -> DetectorConfig:
-    """DetectorConfig from a settings file; sizes in metres need the camera (with its h_m)."""
-    doc = load_yaml_mapping(path)
-    check_format(doc, path, FORMAT)
-    check_known_keys(doc, path, KEYS)
-    kw = {}
-    if "polarity" in doc:
-        if doc["polarity"] not in ("dark", "bright", "auto"):
-            raise FormatError(path, "polarity", "dark, bright or auto", repr(doc["polarity"]))
-        kw["polarity"] = doc["polarity"]
-    for k in _SCALARS:
-        if k in doc:
-            kw[k] = expect_number(doc[k], path, k, positive=True)
-    for k in _PAIRS:
-        if k in doc:
-            v = doc[k]
-            if not isinstance(v, list) or len(v) != 2:
-                raise FormatError(path, k, "a list [min, max]", repr(v))
-            kw[k] = tuple(expect_number(x, path, f"{k}[{i}]", positive=True)
-                          for i, x in enumerate(v))
-    has_m = [k for k in ("arm_length_m", "arm_width_m") if k in doc]
+def config_from_settings(values: dict, camera=None, path="detector settings") -> DetectorConfig:
+    """DetectorConfig from checked settings ({key: value}); sizes in metres need the camera
+    (with its h_m). ``path`` names the file in the errors."""
+    kw = {k: v for k, v in values.items() if k in ("polarity",) + _SCALARS + _PAIRS}
+    has_m = [k for k in ("arm_length_m", "arm_width_m") if k in values]
     try:
         if has_m:
             if len(has_m) != 2:
@@ -65,22 +61,31 @@ def read_detector_config(path, camera=None) -> DetectorConfig:
             if camera is None:
                 raise FormatError(path, "arm_length_m", "a calibration (--calib) to turn metres "
                                   "into pixels, or arm_length_px instead", None)
-            length = expect_number(doc["arm_length_m"], path, "arm_length_m", positive=True)
-            width = expect_number(doc["arm_width_m"], path, "arm_width_m", positive=True)
-            return DetectorConfig.for_camera(camera, length, width, **kw)
+            return DetectorConfig.for_camera(camera, values["arm_length_m"],
+                                             values["arm_width_m"], **kw)
         return DetectorConfig(**kw)
     except ValueError as e:
         raise FormatError(path, None, f"consistent detector settings ({e})", None) from None
 
 
-def config_to_dict(cfg: DetectorConfig) -> dict:
-    """The effective settings, in the file's form (pixel ranges)."""
-    out = {"format": FORMAT, "version": 1, "polarity": cfg.polarity}
+def read_detector_config(path, camera=None) -> DetectorConfig:
+    """DetectorConfig from a settings file; sizes in metres need the camera (with its h_m)."""
+    return config_from_settings(read_settings(path, SETTINGS)[None], camera, path)
+
+
+def config_to_settings(cfg: DetectorConfig) -> dict:
+    """The effective settings, {key: value} in the file's form (pixel ranges)."""
+    out = {"polarity": cfg.polarity}
     names = {f.name for f in fields(cfg)}
     for k in _SCALARS:
         if k in names:
             out[k] = float(getattr(cfg, k))
     for k in _PAIRS:
         if getattr(cfg, k) is not None:  # arm_width_px None: length times ratio
-            out[k] = [float(x) for x in getattr(cfg, k)]
+            out[k] = tuple(float(x) for x in getattr(cfg, k))
     return out
+
+
+def dump_detector_config(cfg: DetectorConfig) -> str:
+    """cfg as a settings file's text (``read_detector_config`` reads it back)."""
+    return dump_settings(SETTINGS, {None: config_to_settings(cfg)})

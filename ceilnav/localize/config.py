@@ -1,6 +1,6 @@
-"""The localizer's settings file (YAML, ``format: ceilnav.localize.localizer-config``).
+"""The localizer's settings file (``format: ceilnav.localizer-config``), read without click.
 
-    format: ceilnav.localize.localizer-config
+    format: ceilnav.localizer-config
     version: 1
     sigma_px: 0.3                 # detection centre sigma, pixels
     sigma_theta_deg: 0.5          # detection angle sigma, degrees
@@ -16,7 +16,16 @@ Without odometry the pose sigma grows linearly with the time since the last odom
 update from crosses: ``sigma = no_odometry_sigma_speed * tau`` (an unknown velocity, constant
 over the gap; docs/localization.md).
 
-Every key is optional; unknown keys are an error (a typo should not pass silently).
+Every key is optional; unknown keys are an error. The file is one of the settings files of
+``ceilnav.formats.settings`` (``SETTINGS`` describes it), and ``localize --config`` reads it;
+files that name the format ``ceilnav.localize.localizer-config`` are read the same.
+
+Example:
+    >>> cfg = config_from_settings({"sigma_px": 0.2, "ambiguity_ratio": 100.0})
+    >>> cfg.sigma_px, round(float(np.exp(cfg.ambiguity_log_ratio)), 6)
+    (0.2, 100.0)
+    >>> config_to_settings(LocalizerConfig())["kidnap_frames"]
+    3
 """
 
 from __future__ import annotations
@@ -25,70 +34,73 @@ from dataclasses import replace
 
 import numpy as np
 
-from ceilnav.errors import FormatError
-from ceilnav.formats.validate import (check_format, check_known_keys, expect_number,
-                                      load_yaml_mapping)
+from ceilnav.formats.settings import (Integer, Number, Numbers, SettingsFormat, dump_settings,
+                                      read_settings)
 from ceilnav.localize.localizer import LocalizerConfig
 from ceilnav.model.odometry import OdometryNoise
 
-FORMAT = "ceilnav.localize.localizer-config"
-KEYS = ("sigma_px", "sigma_theta_deg", "odometry_alpha", "gate_p", "kidnap_frames",
-        "ambiguity_ratio", "lost_sigma_xy", "no_odometry_sigma_speed", "no_odometry_sigma_turn_deg")
+FORMAT = "ceilnav.localizer-config"
+_pos = dict(min=0, min_open=True)
 
 
-def config_to_dict(cfg: LocalizerConfig) -> dict:
-    """The settings as they would be written in a settings file."""
-    return {"format": FORMAT, "version": 1, "sigma_px": cfg.sigma_px,
-            "sigma_theta_deg": float(np.degrees(cfg.sigma_theta)),
-            "odometry_alpha": [float(a) for a in cfg.odometry_noise.alpha],
-            "gate_p": cfg.gate_p, "kidnap_frames": cfg.kidnap_frames,
-            "ambiguity_ratio": float(np.exp(cfg.ambiguity_log_ratio)),
-            "lost_sigma_xy": cfg.lost_sigma_xy,
-            "no_odometry_sigma_speed": cfg.no_odometry_sigma_speed,
-            "no_odometry_sigma_turn_deg": float(np.degrees(cfg.no_odometry_sigma_turn))}
+def config_to_settings(cfg: LocalizerConfig) -> dict:
+    """{key: value} of the settings file for cfg (degrees, the ratio rather than its log;
+    quantities converted back from radians or a log to 12 significant digits, so the defaults
+    print as 0.5 and 100 rather than 0.49999999999999994)."""
+    def back(x):
+        return float(f"{float(x):.12g}")
+
+    return {"sigma_px": float(cfg.sigma_px),
+            "sigma_theta_deg": back(np.degrees(cfg.sigma_theta)),
+            "odometry_alpha": tuple(float(a) for a in cfg.odometry_noise.alpha),
+            "gate_p": float(cfg.gate_p), "kidnap_frames": int(cfg.kidnap_frames),
+            "ambiguity_ratio": back(np.exp(cfg.ambiguity_log_ratio)),
+            "lost_sigma_xy": float(cfg.lost_sigma_xy),
+            "no_odometry_sigma_speed": float(cfg.no_odometry_sigma_speed),
+            "no_odometry_sigma_turn_deg": back(np.degrees(cfg.no_odometry_sigma_turn))}
+
+
+_DEFAULTS = config_to_settings(LocalizerConfig())
+_TYPES = {
+    "sigma_px": Number(**_pos), "sigma_theta_deg": Number(**_pos),
+    "odometry_alpha": Numbers(4, Number(min=0)),
+    "gate_p": Number(0, 1, min_open=True, max_open=True),
+    "kidnap_frames": Integer(min=1),
+    "ambiguity_ratio": Number(min=1, min_open=True),
+    "lost_sigma_xy": Number(**_pos), "no_odometry_sigma_speed": Number(**_pos),
+    "no_odometry_sigma_turn_deg": Number(**_pos)}
+SETTINGS = SettingsFormat(FORMAT, 1, {None: {k: replace(t, default=_DEFAULTS[k])
+                                             for k, t in _TYPES.items()}},
+                          aliases=("ceilnav.localize.localizer-config",))
+KEYS = tuple(_TYPES)
+
+
+def config_from_settings(values: dict, base: LocalizerConfig = LocalizerConfig()
+                         ) -> LocalizerConfig:
+    """base with the settings of ``values`` ({key: value}, checked values) applied."""
+    conv = {"sigma_px": ("sigma_px", float),
+            "sigma_theta_deg": ("sigma_theta", lambda v: float(np.radians(v))),
+            "odometry_alpha": ("odometry_noise", lambda v: OdometryNoise(alpha=tuple(v))),
+            "gate_p": ("gate_p", float), "kidnap_frames": ("kidnap_frames", int),
+            "ambiguity_ratio": ("ambiguity_log_ratio", lambda v: float(np.log(v))),
+            "lost_sigma_xy": ("lost_sigma_xy", float),
+            "no_odometry_sigma_speed": ("no_odometry_sigma_speed", float),
+            "no_odometry_sigma_turn_deg": ("no_odometry_sigma_turn",
+                                           lambda v: float(np.radians(v)))}
+    kw = {}
+    for key, value in values.items():
+        if value is not None:
+            name, f = conv[key]
+            kw[name] = f(value)
+    return replace(base, **kw)
 
 
 def read_localizer_config(path, base: LocalizerConfig = LocalizerConfig()) -> LocalizerConfig:
-    """LocalizerConfig from a settings file, starting from ``base``."""
-    doc = load_yaml_mapping(path)
-    check_format(doc, path, FORMAT)
-    check_known_keys(doc, path, KEYS)
-    kw = {}
-    pos = dict(positive=True)
-    if "sigma_px" in doc:
-        kw["sigma_px"] = expect_number(doc["sigma_px"], path, "sigma_px", **pos)
-    if "sigma_theta_deg" in doc:
-        kw["sigma_theta"] = np.radians(expect_number(doc["sigma_theta_deg"], path,
-                                                     "sigma_theta_deg", **pos))
-    if "odometry_alpha" in doc:
-        a = doc["odometry_alpha"]
-        if not isinstance(a, list) or len(a) != 4:
-            raise FormatError(path, "odometry_alpha", "a list of 4 numbers", repr(a))
-        alpha = tuple(expect_number(x, path, f"odometry_alpha[{i}]") for i, x in enumerate(a))
-        if min(alpha) < 0:
-            raise FormatError(path, "odometry_alpha", "numbers >= 0", repr(a))
-        kw["odometry_noise"] = OdometryNoise(alpha=alpha)
-    if "gate_p" in doc:
-        g = expect_number(doc["gate_p"], path, "gate_p", **pos)
-        if g >= 1:
-            raise FormatError(path, "gate_p", "a probability in (0, 1)", repr(g))
-        kw["gate_p"] = g
-    if "kidnap_frames" in doc:
-        k = doc["kidnap_frames"]
-        if not isinstance(k, int) or isinstance(k, bool) or k < 1:
-            raise FormatError(path, "kidnap_frames", "a whole number >= 1", repr(k))
-        kw["kidnap_frames"] = k
-    if "ambiguity_ratio" in doc:
-        r = expect_number(doc["ambiguity_ratio"], path, "ambiguity_ratio", **pos)
-        if r <= 1:
-            raise FormatError(path, "ambiguity_ratio", "a number > 1", repr(r))
-        kw["ambiguity_log_ratio"] = float(np.log(r))
-    if "lost_sigma_xy" in doc:
-        kw["lost_sigma_xy"] = expect_number(doc["lost_sigma_xy"], path, "lost_sigma_xy", **pos)
-    if "no_odometry_sigma_speed" in doc:
-        kw["no_odometry_sigma_speed"] = expect_number(doc["no_odometry_sigma_speed"], path,
-                                                      "no_odometry_sigma_speed", **pos)
-    if "no_odometry_sigma_turn_deg" in doc:
-        kw["no_odometry_sigma_turn"] = np.radians(expect_number(
-            doc["no_odometry_sigma_turn_deg"], path, "no_odometry_sigma_turn_deg", **pos))
-    return replace(base, **kw)
+    """LocalizerConfig from a settings file, starting from ``base``; FormatError naming the
+    file and the key for a bad one."""
+    return config_from_settings(read_settings(path, SETTINGS)[None], base)
+
+
+def dump_localizer_config(cfg: LocalizerConfig) -> str:
+    """cfg as a settings file's text (``read_localizer_config`` reads it back)."""
+    return dump_settings(SETTINGS, {None: config_to_settings(cfg)})
