@@ -38,7 +38,9 @@ def detect_drive(drive: Drive, calib: Calibration | None = None,
                str(debug_dir)) for i in range(0, n, size)]
     if debug_dir is not None:
         Path(debug_dir).mkdir(parents=True, exist_ok=True)
-    results = process_map(_detect_chunk, chunks, jobs, progress, weight=lambda c: len(c[3]))
+    results = process_map(_detect_chunk, chunks, jobs, progress, weight=lambda c: len(c[3]),
+                          describe=lambda c: f"frames {c[3][0]}-{c[3][-1]} of {drive.folder} "
+                                             f"({drive.image_paths[c[3][0]].name}, ...)")
     rows = [row for chunk in results for row in chunk]
     if not rows:
         return Detections(np.zeros(0), np.zeros((0, 2)), np.zeros(0),
