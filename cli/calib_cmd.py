@@ -14,7 +14,7 @@ from cli.config import settings_file
 CONFIG = "ceilnav.calib-config"  # sample_configs/calib.yaml: sections intrinsics, ceiling, check
 
 
-@click.group(cls=Group,
+@click.group("calib", cls=Group,
              help="Calibrate an upward camera: intrinsics from board images, then f, h, the "
                   "principal point, the mount on the robot and the mirroring from known crosses.")
 @click.version_option(package_name="ceilnav")

@@ -17,7 +17,7 @@ from cli.common import (Command, calib_option, detect_with_progress, detections_
 from cli.config import settings_file
 
 
-@click.command(cls=Command,
+@click.command("localize", cls=Command,
                help="Localize every frame of a drive against a map of identical crosses, with "
                     "the same localizer the robot runs. Writes poses.csv (t, x, y, theta, "
                     "status, covariance).")

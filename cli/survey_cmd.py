@@ -18,8 +18,9 @@ from cli.survey_solve_cmd import CONFIG, solve
 DEMO_MARKER = ".ceilnav-demo"
 
 
-@click.group(cls=Group, help="Survey a building's identical ceiling crosses (x, y, theta) by "
-                             "bundle adjustment over a robot drive, and check the result.")
+@click.group("survey", cls=Group,
+             help="Survey a building's identical ceiling crosses (x, y, theta) by bundle "
+                  "adjustment over a robot drive, and check the result.")
 @click.version_option(package_name="ceilnav")
 def main():
     pass

@@ -1,6 +1,6 @@
 # Settings of the runtime localizer: `localize --config sample_configs/localizer.yaml ...`
 # Flags override these; `localize --print-config` shows the effective settings.
-format: ceilnav.localize.localizer-config
+format: ceilnav.localizer-config
 version: 1
 sigma_px: 0.3            # detection centre standard deviation, pixels (a detections.csv
                          # column sigma_px, when present, wins per detection)

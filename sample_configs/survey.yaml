@@ -1,13 +1,15 @@
-# Settings of the survey: `survey solve|simulate|demo --config sample_configs/survey.yaml`.
+# Settings of the survey: `survey solve|detect|simulate|demo --config sample_configs/survey.yaml`.
 # One section per command; every key is optional, flags given on the command line win, and
 # `survey solve --print-config` (etc.) shows the effective settings. Unknown keys are an error.
-# (`survey detect --config` takes the detector's own file, sample_configs/detector.yaml.)
+# The detector's own settings are a file of their own (sample_configs/detector.yaml), named here
+# or given with --detector-config.
 format: ceilnav.survey-config
 version: 1
 
 solve:
-  detector_config: null        # detector settings when no --detections is given
-  jobs: null                   # detection processes (null: the cores, up to 2)
+  detector_config: null        # detector settings file when no --detections is given
+                               #   (null: sizes measured on a sample of the frames)
+  jobs: null                   # detection processes (null: one per core)
   sigma_px: 0.3                # detection centre sigma, px (a sigma_px column wins per detection)
   sigma_theta_deg: 0.5         # image-angle sigma of a detection, degrees
   odometry_alpha: [0.002, 0.0005, 0.0004, 0.0001]
@@ -29,11 +31,16 @@ solve:
   pose_covariances: false      # with --poses: fill the covariance columns
   refine_calib: false          # also refine the calibration (with --calib-out; see docs/survey.md)
 
+detect:
+  detector_config: null        # detector settings file (sample_configs/detector.yaml); null:
+                               #   sizes and polarity measured on a sample of the frames
+  jobs: null                   # detection processes (null: one per core)
+
 simulate:
   seed: 0
   fps: 5.0                     # frames per second
   mirrored: false              # a flipped image
-  jobs: null                   # rendering processes (null: 2)
+  jobs: null                   # rendering processes (null: one per core)
 
 demo:
   seed: 0

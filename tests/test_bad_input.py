@@ -369,6 +369,25 @@ CASES = [
     Case("config-typo", "a settings file with a misspelt key", "survey",
          lambda d, i: _survey_config(d, "solve: {huber: 2}") or solve_args(
              d, extra=["--config", d / "survey.yaml"]), ("survey.yaml", "solve.huber")),
+    Case("config-bad-value", "a settings file with a negative threshold", "survey",
+         lambda d, i: _survey_config(d, "solve: {huber_k: -1}") or solve_args(
+             d, extra=["--config", d / "survey.yaml"]),
+         ("survey.yaml", "solve.huber_k", "a number > 0", "-1")),
+    Case("config-is-detector-file", "a detector settings file given as --config", "images",
+         lambda d, i: _put(d / "detector.yaml", (ROOT / "sample_configs/detector.yaml")
+                           .read_text()) or detect_args(d, ["--config", d / "detector.yaml"]),
+         ("detector.yaml", "'ceilnav.survey-config'", "--detector-config")),
+    Case("detector-config-typo", "a detector settings file with a misspelt key", "images",
+         lambda d, i: _put(d / "det.yaml", "format: ceilnav.detector-config\nversion: 1\n"
+                           "polarty: dark\n")
+         or detect_args(d, ["--detector-config", d / "det.yaml"]), ("det.yaml", "polarty")),
+    Case("localizer-config-bad", "a localizer settings file with kidnap_frames: 0", "survey",
+         lambda d, i: _put(d / "loc.yaml", "format: ceilnav.localizer-config\nversion: 1\n"
+                           "kidnap_frames: 0\n")
+         or localize_args(d, ["--config", d / "loc.yaml"]),
+         ("loc.yaml", "kidnap_frames", "an integer >= 1", "0")),
+    Case("localize-sigma-px-negative", "localize --sigma-px -1", "survey",
+         lambda d, i: localize_args(d, ["--sigma-px", "-1"]), ("--sigma-px", "-1")),
     # ------------------------------------------------------------------ degenerate data
     Case("survey-no-cross", "no cross seen in the whole drive (survey solve)", "survey",
          lambda d, i: _dets(d, i, np.zeros(0, int)) or solve_args(d),

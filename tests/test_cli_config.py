@@ -1,4 +1,5 @@
-"""--config FILE and --print-config on every command; the sample configs load and round-trip."""
+"""--config FILE and --print-config on every command; the sample configs load and round-trip;
+--config means this command's settings file everywhere, the detector's file is --detector-config."""
 
 from pathlib import Path
 
@@ -23,6 +24,7 @@ COMMANDS = [
     (calib_main, ["ceiling"], "calib.yaml", "ceiling"),
     (calib_main, ["check"], "calib.yaml", "check"),
     (survey_main, ["solve"], "survey.yaml", "solve"),
+    (survey_main, ["detect"], "survey.yaml", "detect"),
     (survey_main, ["simulate"], "survey.yaml", "simulate"),
     (survey_main, ["demo"], "survey.yaml", "demo"),
     (localize_main, [], "localizer.yaml", None),
@@ -79,13 +81,58 @@ def test_survey_detect_prints_its_detector_config(tmp_path):
     from ceilnav.formats import write_calib
 
     write_calib(tmp_path / "calib.yaml", scenario_camera())
-    text = printed(survey_main, ["detect"], "--config", SAMPLES / "detector.yaml", "--calib",
-                   tmp_path / "calib.yaml")
+
+    def detector_printed(*more):
+        r = run(survey_main, ["detect", "--print-detector-config", *more])
+        assert r.exit_code == 0, r.output
+        return r.output
+
+    text = detector_printed("--detector-config", SAMPLES / "detector.yaml", "--calib",
+                            tmp_path / "calib.yaml")
+    assert yaml.safe_load(text)["format"] == "ceilnav.detector-config"
     (tmp_path / "d.yaml").write_text(text)
-    assert printed(survey_main, ["detect"], "--config", tmp_path / "d.yaml") == text
+    assert detector_printed("--detector-config", tmp_path / "d.yaml") == text
+    # the same file named in the command's own settings file
+    (tmp_path / "s.yaml").write_text("format: ceilnav.survey-config\nversion: 1\n"
+                                     f"detect: {{detector_config: {tmp_path / 'd.yaml'}}}\n")
+    assert detector_printed("--config", tmp_path / "s.yaml") == text
     # sizes in metres without a camera: one line saying what is needed
-    r = run(survey_main, ["detect", "--print-config", "--config", SAMPLES / "detector.yaml"])
+    r = run(survey_main, ["detect", "--print-detector-config", "--detector-config",
+                          SAMPLES / "detector.yaml"])
     assert r.exit_code == 2 and "detector.yaml" in r.output and "--calib" in r.output
+
+
+def test_a_detector_file_given_as_config_says_to_use_detector_config():
+    """--config is the command's settings file everywhere; a detector settings file given to it
+    (what survey detect --config took before) is one line saying which option takes it."""
+    for group, sub in ((survey_main, ["detect"]), (survey_main, ["solve"]),
+                       (calib_main, ["ceiling"]), (localize_main, [])):
+        r = run(group, [*sub, "--print-config", "--config", SAMPLES / "detector.yaml"])
+        line = r.output.strip()
+        assert r.exit_code == 2 and "\n" not in line, r.output
+        assert "detector.yaml" in line and "--detector-config" in line, line
+
+
+def test_localizer_files_of_the_interim_format_name_still_load(tmp_path):
+    f = tmp_path / "old.yaml"
+    f.write_text((SAMPLES / "localizer.yaml").read_text().replace(
+        "format: ceilnav.localizer-config", "format: ceilnav.localize.localizer-config"))
+    assert read_localizer_config(f) == read_localizer_config(SAMPLES / "localizer.yaml")
+    assert printed(localize_main, [], "--config", f) == printed(
+        localize_main, [], "--config", SAMPLES / "localizer.yaml")
+
+
+def test_every_sample_config_runs_through_its_commands(tmp_path):
+    """Each sample file is read by every command it is for, as they read it for a run."""
+    from ceilnav.formats import write_calib
+
+    write_calib(tmp_path / "calib.yaml", scenario_camera())
+    for group, sub, sample, _ in COMMANDS:
+        if sample:
+            printed(group, sub, "--config", SAMPLES / sample)
+    r = run(survey_main, ["detect", "--print-detector-config", "--detector-config",
+                          SAMPLES / "detector.yaml", "--calib", tmp_path / "calib.yaml"])
+    assert r.exit_code == 0, r.output
 
 
 def test_flags_win_over_the_file_and_the_file_over_defaults(tmp_path):
