@@ -22,8 +22,9 @@ def test_calib_ceiling_on_a_rendered_bay(tmp_path, mirrored):
                       imagersize=truth.image_size).write(str(lens))
     det = tmp_path / "det.csv"
     r = CliRunner().invoke(survey_main, ["detect", "--drive", str(tmp_path / "drive"),
-                                         "--config", "sample_configs/detector.yaml", "--calib",
-                                         str(tmp_path / "truth" / "calib.yaml"), "-o", str(det)])
+                                         "--detector-config", "sample_configs/detector.yaml",
+                                         "--calib", str(tmp_path / "truth" / "calib.yaml"),
+                                         "-o", str(det)])
     assert r.exit_code == 0, r.output
     out = tmp_path / "calib.yaml"
     r = CliRunner().invoke(calib_main, ["ceiling", "--drive", str(tmp_path / "drive"), "--map",
