@@ -35,8 +35,7 @@ def main():
 @click.option("--model", default="opencv8", show_default=True,
               help="opencv4, opencv5, opencv8, opencv12, splined (wide lenses) or a mrcal "
                    "LENSMODEL_... name.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False),
-              help="mrcal .cameramodel to write.")
+@output_option(help="mrcal .cameramodel to write.")
 @click.option("--report", "report_dir", type=click.Path(file_okay=False),
               help="Folder for report.json, residuals.png and uncertainty.png.")
 @click.option("--dictionary", default="DICT_4X4_50", show_default=True,

@@ -111,7 +111,7 @@ def settings_file(fmt, keys=None, section: str | None = None, required=()):
         wrapper = click.option("--print-config", is_flag=True,
                                help="Print the effective settings (a --config file) and exit."
                                )(wrapper)
-        where = f", section {section}:" if section else ""
+        where = f", its section {section}" if section else ""
         wrapper = click.option("--config", "config_path", type=click.Path(path_type=Path),
                                help=f"This command's settings file (format {name}{where}; "
                                     f"sample_configs/); flags given win over it.")(wrapper)

@@ -10,14 +10,13 @@ from pathlib import Path
 
 import click
 
-from cli.common import Group, force_option, user_errors
+from cli.common import Group, force_option, output_option, user_errors
 from cli.config import settings_file
 
 _in = click.Path(path_type=Path)
-_out = click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-                    help="File to write.")
+_out = output_option(required=True)
 # the commands with settings: their inputs are checked after --print-config
-_out_later = click.option("-o", "--output", type=click.Path(path_type=Path), help="File to write.")
+_out_later = output_option()
 
 
 CONFIG = "ceilnav.export-config"
