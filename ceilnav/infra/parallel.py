@@ -121,10 +121,17 @@ def _run_pool(fn, items, todo, workers, done, alone=False) -> list:
     try:
         pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                                    initargs=(tell,))
+    except OSError:
+        raise _PoolCannotStart from None
+    try:
         if not alone:
             pool.submit(_ready).result()
     except (BrokenProcessPool, OSError):
+        pool.shutdown(wait=True, cancel_futures=True)
         raise _PoolCannotStart from None
+    except BaseException:  # an interrupt while the first worker starts
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
     ok, broken = set(), False
     try:
         futures = {pool.submit(_traced, fn, i, items[i]): i for i in todo}
