@@ -110,3 +110,17 @@ def test_demo_refuses_a_folder_that_is_not_its_own(tmp_path, monkeypatch):
     monkeypatch.setattr(demo_module, "run_demo", fake_run_demo)
     r = CliRunner().invoke(survey_main, ["demo", "--out", str(tmp_path)])
     assert r.exit_code == 0 and seen["force"] is True, r.output
+
+
+def test_sigma_px_flag_is_checked_and_wins_over_the_file(tmp_path):
+    for bad in ("-1", "0", "abc"):
+        r = CliRunner().invoke(localize_main, ["--print-config", "--sigma-px", bad])
+        line = r.output.strip()
+        assert r.exit_code == 2 and "\n" not in line and line.startswith("error: "), r.output
+        assert "--sigma-px" in line and "Traceback" not in r.output
+    cfg = tmp_path / "loc.yaml"
+    cfg.write_text("format: ceilnav.localizer-config\nversion: 1\nsigma_px: 0.4\n"
+                   "kidnap_frames: 5\n")
+    r = CliRunner().invoke(localize_main, ["--print-config", "--config", str(cfg),
+                                           "--sigma-px", "0.2"])
+    assert r.exit_code == 0 and "sigma_px: 0.2\n" in r.output and "kidnap_frames: 5\n" in r.output
