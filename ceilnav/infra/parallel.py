@@ -14,9 +14,11 @@ worker had started go on in a new pool. Progress counts each item once, when its
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 import signal
+import threading
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 
@@ -61,6 +63,21 @@ def _traced(fn, index, item):
 
 def _ready():
     return os.getpid()
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """SIGINT ignored while workers are spawned: they inherit it from their first instruction
+    (Python keeps an inherited SIG_IGN), so a Ctrl-C to the process group while one is still
+    importing prints no traceback from it. Only the main thread can set signals."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 class _PoolCannotStart(Exception):
@@ -125,7 +142,9 @@ def _run_pool(fn, items, todo, workers, done, alone=False) -> list:
         raise _PoolCannotStart from None
     try:
         if not alone:
-            pool.submit(_ready).result()
+            with _sigint_ignored():
+                probe = pool.submit(_ready)
+            probe.result()
     except (BrokenProcessPool, OSError):
         pool.shutdown(wait=True, cancel_futures=True)
         raise _PoolCannotStart from None
@@ -134,7 +153,8 @@ def _run_pool(fn, items, todo, workers, done, alone=False) -> list:
         raise
     ok, broken = set(), False
     try:
-        futures = {pool.submit(_traced, fn, i, items[i]): i for i in todo}
+        with _sigint_ignored():  # the workers are spawned in submit
+            futures = {pool.submit(_traced, fn, i, items[i]): i for i in todo}
         for fut in as_completed(futures):
             try:
                 res = fut.result()
