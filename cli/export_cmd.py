@@ -10,14 +10,13 @@ from pathlib import Path
 
 import click
 
-from cli.common import force_option, user_errors
+from cli.common import Group, force_option, output_option, user_errors
 from cli.config import settings_file
 
 _in = click.Path(path_type=Path)
-_out = click.option("-o", "--output", required=True, type=click.Path(path_type=Path),
-                    help="File to write.")
+_out = output_option(required=True)
 # the commands with settings: their inputs are checked after --print-config
-_out_later = click.option("-o", "--output", type=click.Path(path_type=Path), help="File to write.")
+_out_later = output_option()
 
 
 CONFIG = "ceilnav.export-config"
@@ -55,16 +54,13 @@ class Numbers(click.ParamType):
                       param, ctx)
 
 
-@click.group(name="ceilnav-export",
+@click.group(name="ceilnav-export", cls=Group,
              help="Convert ceilnav files to and from other tools' formats: ROS camera_info, "
                   "TUM trajectories (evo), CSV and GeoJSON maps, COLMAP models, MCAP files "
                   "for Foxglove.")
 @click.version_option(package_name="ceilnav")
 def main():
     pass
-
-
-export = main  # the group under the name the lead registers
 
 
 @main.command("camera-info", help="Write the lens of CALIB (calib.yaml) as a ROS camera_info "
