@@ -103,6 +103,8 @@ def check_images(drive, calib=None) -> None:
     from ceilnav.errors import FormatError
 
     want, ref = (calib.camera.image_size, "the camera's") if calib is not None else (None, None)
+    if hasattr(drive, "check_image_sizes"):  # a recording: sizes from the messages' headers
+        return drive.check_image_sizes(want, ref)
     for path in drive.image_paths:
         try:
             with Image.open(path) as im:
@@ -130,5 +132,5 @@ def _blank_hint(drive, n: int = 5) -> str:
             return ": is it the right drive, and the detector's settings (--detector-config)?"
         levels.add(int(img.flat[0]))
     what = "all black" if levels == {0} else f"uniform, grey level {min(levels)}"
-    return (f": the images are blank ({what}, e.g. {drive.image_paths[int(idx[0])].name}); "
+    return (f": the images are blank ({what}, e.g. {drive.frame_name(int(idx[0]))}); "
             "check the camera's exposure and lens cap")

@@ -80,8 +80,7 @@ def _detect_chunk(args):
     drive, camera, config, indices, debug_dir = args
     cv2.setNumThreads(1)
     rows = []
-    for i in indices:
-        img = drive.load_image(i)
+    for i, img in drive.load_images(indices):  # a recording streams them in one pass
         det = detect_crosses(img, config, camera=camera)
         t = float(drive.frame_times[i])
         rows += [(t, det.uv[k], det.theta[k], det.sigma_px[k], det.score[k])
@@ -89,7 +88,7 @@ def _detect_chunk(args):
         if debug_dir is not None:
             out = draw_detections(img, det.uv, det.theta)
             ok, buf = cv2.imencode(".png", out)
-            atomic_write_bytes(Path(debug_dir) / f"{Path(drive.image_paths[i]).stem}.png",
+            atomic_write_bytes(Path(debug_dir) / f"{drive.debug_name(i)}.png",
                                buf.tobytes(), force=True)
     return rows
 

@@ -76,7 +76,7 @@ class Drive:
         Linear interpolation between the bracketing samples; theta unwrapped before and wrapped
         after. A time more than ``tol`` seconds outside [t_first, t_last] is a FormatError.
         """
-        path = self.folder / ODOMETRY_CSV
+        path, key = self.odometry_source()
         if self.odometry is None:
             raise CeilnavError(f"{path}: no odometry in this drive (the file is absent)")
         t = np.atleast_1d(np.asarray(t, float))  # (K,)
@@ -85,13 +85,13 @@ class Drive:
         outside = ~((t >= lo - tol) & (t <= hi + tol))  # also catches NaN
         if np.any(outside):
             bad = float(t[np.flatnonzero(outside)[0]])
-            raise FormatError(path, "t", f"odometry covering the time {round(bad, 6)!r} (it spans "
+            raise FormatError(path, key, f"odometry covering the time {round(bad, 6)!r} (it spans "
                               f"[{lo!r}, {hi!r}] s, tolerance {tol:g} s)", None)
         for t0, t1 in self.odometry_gaps():
             inside = (t > t0 + tol) & (t < t1 - tol)
             if np.any(inside):
                 k = int(inside.sum())
-                raise FormatError(path, "t", f"odometry without gaps where frames were recorded",
+                raise FormatError(path, key, f"odometry without gaps where frames were recorded",
                                   f"no sample from {t0:g} to {t1:g} s ({t1 - t0:.3g} s) while "
                                   f"{k} frame{'s' if k > 1 else ''} (t {t[inside].min():g} to "
                                   f"{t[inside].max():g} s) need it")
@@ -128,6 +128,24 @@ class Drive:
             out.append((int(idx[0]), int(idx[-1])))
         return out
 
+    def odometry_source(self) -> tuple[Path, str]:
+        """(file, key) that errors about the odometry name: odometry.csv and its column t."""
+        return self.folder / ODOMETRY_CSV, "t"
+
+    def frame_name(self, i: int) -> str:
+        """A name for frame i in messages and debug images: its image file's name."""
+        return self.image_paths[i].name
+
+    def debug_name(self, i: int) -> str:
+        """The file stem of frame i's debug image: its image file's stem."""
+        return Path(self.image_paths[i]).stem
+
+    def load_images(self, indices):
+        """(i, image) for each frame index in ``indices`` (ascending), images as from
+        ``load_image``; a recording reads them in one pass."""
+        for i in indices:
+            yield i, self.load_image(i)
+
     def load_image(self, i: int) -> np.ndarray:
         """Frame i as a (H, W) grey uint8 array (cv2.imread, colour converted to grey)."""
         import cv2
@@ -140,22 +158,36 @@ class Drive:
         return img
 
 
-def _check_jumps(table, odo: np.ndarray) -> None:
-    """No step between consecutive odometry rows faster than MAX_SPEED_M_S / MAX_TURN_RAD_S."""
+def odometry_jump(odo: np.ndarray) -> tuple[int, str] | None:
+    """(i, what) for the first odometry row i that is a step faster than MAX_SPEED_M_S /
+    MAX_TURN_RAD_S from row i - 1 (steps under 5 cm and 0.1 rad always pass); None if smooth.
+
+    odo: (M, 4) rows (t, x, y, theta), t strictly increasing.
+    """
     if len(odo) < 2:
-        return
+        return None
     dt = np.diff(odo[:, 0])  # (M-1,) > 0 (checked before)
     step = np.hypot(np.diff(odo[:, 1]), np.diff(odo[:, 2]))
     turn = np.abs(wrap_pi(np.diff(odo[:, 3])))
     with np.errstate(over="ignore", invalid="ignore"):
         bad = ((step > 0.05) & (step > MAX_SPEED_M_S * dt)) | (
             (turn > 0.1) & (turn > MAX_TURN_RAD_S * dt))
-    if np.any(bad):
-        i = int(np.flatnonzero(bad)[0]) + 1
-        raise FormatError(table.path, f"line {table.lines[i]}", "smooth odometry (at most "
-                          f"{MAX_SPEED_M_S:g} m/s and {MAX_TURN_RAD_S:g} rad/s)",
-                          f"a jump of {step[i - 1]:.3g} m and {turn[i - 1]:.3g} rad in "
-                          f"{dt[i - 1]:.3g} s since line {table.lines[i - 1]}")
+    if not np.any(bad):
+        return None
+    i = int(np.flatnonzero(bad)[0]) + 1
+    return i, f"a jump of {step[i - 1]:.3g} m and {turn[i - 1]:.3g} rad in {dt[i - 1]:.3g} s"
+
+
+SMOOTH_ODOMETRY = f"smooth odometry (at most {MAX_SPEED_M_S:g} m/s and {MAX_TURN_RAD_S:g} rad/s)"
+
+
+def _check_jumps(table, odo: np.ndarray) -> None:
+    """No step between consecutive odometry rows faster than MAX_SPEED_M_S / MAX_TURN_RAD_S."""
+    jump = odometry_jump(odo)
+    if jump is not None:
+        i, what = jump
+        raise FormatError(table.path, f"line {table.lines[i]}", SMOOTH_ODOMETRY,
+                          f"{what} since line {table.lines[i - 1]}")
 
 
 def _is_relative(name: str) -> bool:
@@ -163,9 +195,19 @@ def _is_relative(name: str) -> bool:
                 or PureWindowsPath(name).drive)
 
 
-def read_drive(folder) -> Drive:
-    """Read a drive folder (frames.csv, optional odometry.csv); see the module docstring."""
+def read_drive(folder, image_topic: str | None = None, odom_topic: str | None = None) -> Drive:
+    """Read a drive: a drive folder (frames.csv, optional odometry.csv; see the module
+    docstring) or a robot recording (a ROS 2 bag folder, an .mcap, .db3 or ROS 1 .bag file;
+    ``ceilnav.formats.recording``, where ``image_topic`` and ``odom_topic`` choose the topics)."""
+    from ceilnav.formats.recording import is_recording, read_recording
+
     folder = Path(folder)
+    if is_recording(folder):
+        return read_recording(folder, image_topic=image_topic, odom_topic=odom_topic)
+    if image_topic is not None or odom_topic is not None:
+        raise FormatError(folder, None, "a ROS bag or MCAP recording (topics choose what to read "
+                          "from one)", "a drive folder" if (folder / FRAMES_CSV).is_file()
+                          else describe(str(folder)))
     if not folder.is_dir():
         raise FormatError(folder, None, "a drive folder holding frames.csv",
                           "a file" if folder.exists() else "no such folder")
