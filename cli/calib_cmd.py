@@ -6,6 +6,7 @@ import click
 
 from cli.common import force_option, user_errors
 from cli.config import settings_file
+from cli.recording_options import recording_options
 
 CONFIG = "ceilnav.calib-config"  # sample_configs/calib.yaml: sections intrinsics, ceiling, check
 
@@ -97,14 +98,21 @@ def _image_size(text):
     return w, h
 
 
-def _read_intrinsics(path):
-    """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml)."""
+def _read_intrinsics(path, drive=None):
+    """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml), or, when the drive
+    is a recording, of its sensor_msgs/CameraInfo topic (``camera_info``: the only one; or the
+    topic's name)."""
     from pathlib import Path
 
     from ceilnav.model.camera import Camera
     from ceilnav.errors import CeilnavError
 
     p = Path(path)
+    if hasattr(drive, "image_topic") and (path == "camera_info" or not p.exists()):
+        from ceilnav.interop.ros_camera_info_topic import read_camera_info_topic
+
+        info = read_camera_info_topic(drive.folder, None if path == "camera_info" else path)
+        return Camera(info.lensmodel, info.intrinsics, info.image_size)
     if p.suffix in (".yaml", ".yml"):
         from ceilnav.formats import read_calib
 
@@ -137,11 +145,13 @@ def _detections(drive, path, detector_config=None):
 @click.option("--drive", "drive_dir", type=click.Path(),
               help="Drive folder (frames.csv, odometry.csv) under known crosses, with "
                    "rotations in place and some straight driving.")
+@recording_options
 @click.option("--map", "map_path", type=click.Path(),
               help="Map of the known crosses (ceilnav.map YAML).")
 @click.option("--intrinsics", "intrinsics_path", type=click.Path(),
-              help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml. Without "
-                   "it a pinhole is fitted (f/h and the principal point).")
+              help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml; for a "
+                   "recording also camera_info (its sensor_msgs/CameraInfo topic) or that "
+                   "topic's name. Without it a pinhole is fitted (f/h and the principal point).")
 @click.option("--detections", "detections_path", type=click.Path(),
               help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
 @click.option("--image-size", "image_size", metavar="WxH",
@@ -171,7 +181,8 @@ def _detections(drive, path, detector_config=None):
                required=["drive_dir", "map_path", "output"])
 def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size,
                 detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
-                report_dir, force):
+                report_dir, force,
+                image_topic=None, odom_topic=None):
     """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
     import numpy as np
 
@@ -186,9 +197,9 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
     if report_dir:
         check_report_writable(report_dir, force)
     size = _image_size(image_size)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     known = read_map(map_path)
-    intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
+    intr = _read_intrinsics(intrinsics_path, drive) if intrinsics_path else None
     det = _detections(drive, detections_path, detector_config)
     if len(det) == 0:
         raise CeilnavError(f"{detections_path}: no crosses detected in the drive: nothing to "
@@ -228,6 +239,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
 
 @main.command("check")
 @click.option("--drive", "drive_dir", type=click.Path(), help="Drive folder.")
+@recording_options
 @click.option("--calib", "calib_path", type=click.Path(), help="calib.yaml.")
 @click.option("--map", "map_path", type=click.Path(), help="Map of the crosses.")
 @click.option("--detections", "detections_path", type=click.Path(),
@@ -247,7 +259,8 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
 @settings_file(CONFIG, ["detector_config", "localizer_config", "gate_px"], section="check",
                required=["drive_dir", "calib_path", "map_path"])
 def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detector_config,
-              localizer_config, gate_px, force):
+              localizer_config, gate_px, force,
+              image_topic=None, odom_topic=None):
     """Localize a drive with the runtime localizer and report residuals and pose consistency."""
     import json
 
@@ -257,7 +270,7 @@ def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detec
 
     if json_path:
         check_writable(json_path, force)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     calib = read_calib(calib_path)
     known = read_map(map_path)
     config = None

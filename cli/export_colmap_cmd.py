@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 
 from cli.common import force_option, user_errors
+from cli.recording_options import recording_options
 
 _in = click.Path(path_type=Path)
 
@@ -15,6 +16,7 @@ _in = click.Path(path_type=Path)
                               "COLMAP model (cameras, images, 3-D points of the cross centres "
                               "and arm tips) that COLMAP's GUI and pycolmap open.")
 @click.option("--drive", "drive_dir", type=_in, required=True, help="Drive folder.")
+@recording_options
 @click.option("--calib", "calib_path", type=_in, required=True, help="calib.yaml")
 @click.option("--map", "map_path", type=_in, required=True, help="map.yaml (survey solve).")
 @click.option("--poses", "poses_path", type=_in, required=True,
@@ -28,11 +30,18 @@ _in = click.Path(path_type=Path)
 @force_option
 @user_errors
 def colmap_cmd(drive_dir, calib_path, map_path, poses_path, det_path, arm_length, binary,
-               output, force):
+               output, force,
+               image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
     from ceilnav.interop.colmap import export_survey_colmap
 
-    ex = export_survey_colmap(output, read_drive(drive_dir), read_calib(calib_path),
+    drive = read_drive(drive_dir, image_topic, odom_topic)
+    if hasattr(drive, "image_topic"):
+        from ceilnav.errors import CeilnavError
+
+        raise CeilnavError(f"{drive_dir}: COLMAP models name image files: give the drive as a "
+                           "drive folder (frames.csv and its images), not a recording")
+    ex = export_survey_colmap(output, drive, read_calib(calib_path),
                               read_map(map_path), read_poses(poses_path),
                               read_detections(det_path), arm_length_m=arm_length or None,
                               binary=binary, force=force)

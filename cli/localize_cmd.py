@@ -16,6 +16,7 @@ from ceilnav.localize.drive import localize_drive, with_detection_noise
 from ceilnav.localize.localizer import LocalizerConfig
 from ceilnav.localize.config import config_to_dict, read_localizer_config
 from cli.common import detect_with_progress, force_option, user_errors
+from cli.recording_options import recording_options
 
 
 @click.command(help="Localize every frame of a drive against a map of identical crosses, with "
@@ -23,6 +24,7 @@ from cli.common import detect_with_progress, force_option, user_errors
                     "status, covariance).")
 @click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=False,
               help="Drive folder (frames.csv, optional odometry.csv, images).")
+@recording_options
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
 @click.option("--map", "map_path", type=click.Path(path_type=Path), help="map.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
@@ -38,7 +40,8 @@ from cli.common import detect_with_progress, force_option, user_errors
 @click.version_option(package_name="ceilnav")
 @user_errors
 def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
-         sigma_px, print_config, force):
+         sigma_px, print_config, force,
+         image_topic=None, odom_topic=None):
     config = read_localizer_config(config_path) if config_path else None
     config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
     if print_config:
@@ -49,7 +52,8 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     if missing:
         raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)  # fail before the work, not after
-    drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
+    calib, lmap = read_calib(calib_path), read_map(map_path)
     if det_path is None:
         detections = detect_with_progress(drive, calib, detector_config)
     else:

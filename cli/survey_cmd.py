@@ -10,6 +10,7 @@ from tqdm import tqdm
 from ceilnav.errors import CeilnavError
 from ceilnav.formats.atomic import atomic_write_text
 from cli.common import force_option, user_errors
+from cli.recording_options import recording_options
 from cli.config import settings_file
 from cli.survey_solve_cmd import CONFIG, solve
 
@@ -82,6 +83,7 @@ main.add_command(__import__("cli.survey_report_cmd", fromlist=["report"]).report
 @main.command(help="Detect the crosses in every frame of a drive (in parallel, with progress) "
                    "and write detections.csv (t, u, v, theta, sigma_px, score).")
 @click.option("--drive", "drive_dir", type=click.Path(path_type=Path))
+@recording_options
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path),
               help="calib.yaml: with it, centres are fitted in the undistorted ceiling plane.")
 @click.option("--config", "config_path", type=click.Path(path_type=Path),
@@ -97,7 +99,8 @@ main.add_command(__import__("cli.survey_report_cmd", fromlist=["report"]).report
               help="Processes (default: the cores, up to 2).")
 @force_option
 @user_errors
-def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, jobs, force):
+def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, jobs, force,
+           image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_drive, write_detections
     from ceilnav.formats.atomic import check_writable
     from cli.common import detect_with_progress
@@ -114,7 +117,7 @@ def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, 
         elif drive_dir:  # what a run without --config would use: sizes measured on the drive
             from ceilnav.detect.drive import config_for_drive
 
-            cfg, _ = config_for_drive(read_drive(drive_dir), calib)
+            cfg, _ = config_for_drive(read_drive(drive_dir, image_topic, odom_topic), calib)
         else:
             cfg = DetectorConfig()
         click.echo(yaml.safe_dump(config_to_dict(cfg), sort_keys=False), nl=False)
@@ -123,7 +126,7 @@ def detect(drive_dir, calib_path, config_path, print_config, output, debug_dir, 
     if missing:
         raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     calib = read_calib(calib_path) if calib_path else None
     det = detect_with_progress(drive, calib, config_path, jobs, debug_dir, or_detections=False)
     write_detections(output, det, force=force)

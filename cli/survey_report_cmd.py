@@ -8,6 +8,7 @@ import click
 from tqdm import tqdm
 
 from cli.common import detect_with_progress, force_option, user_errors
+from cli.recording_options import recording_options
 
 
 @click.command("report", help="Check a map against a drive: relocalize every frame with the "
@@ -17,6 +18,7 @@ from cli.common import detect_with_progress, force_option, user_errors
 @click.argument("map_path", metavar="MAP.yaml", type=click.Path(path_type=Path))
 @click.option("--drive", "drive_dir", type=click.Path(path_type=Path), required=True,
               help="Drive folder (frames.csv, odometry.csv, images).")
+@recording_options
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path), required=True,
               help="calib.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
@@ -28,13 +30,14 @@ from cli.common import detect_with_progress, force_option, user_errors
               help="Folder for report.html and the PNGs.")
 @force_option
 @user_errors
-def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force):
+def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force,
+           image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
     from survey.report import build_report, check_report_writable, find_truth
 
     check_report_writable(outdir, force)  # fail before the work, not after
     lmap = read_map(map_path)
-    drive, calib = read_drive(drive_dir), read_calib(calib_path)
+    drive, calib = read_drive(drive_dir, image_topic, odom_topic), read_calib(calib_path)
     truth_path = truth_path or find_truth(drive_dir)
     truth = read_poses(truth_path) if truth_path else None
     if det_path:

@@ -10,6 +10,7 @@ from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
 from cli.common import detect_with_progress, force_option, user_errors
+from cli.recording_options import recording_options
 from cli.config import settings_file
 
 
@@ -28,6 +29,7 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
                              "by bundle adjustment over every pose and cross; writes a map.")
 @click.option("--drive", "drive_dir", type=click.Path(path_type=Path),
               help="Drive folder (frames.csv, odometry.csv, images).")
+@recording_options
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
               help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
@@ -91,7 +93,8 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
           report_dir, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
-          anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
+          anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force,
+          image_topic=None, odom_topic=None):
     from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
                                  write_poses)
     from ceilnav.formats.atomic import check_writable
@@ -119,7 +122,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         align_tol_rad=float(rad(align_tol_deg)), refine_existing=refine_existing,
         pose_covariances=bool(poses_path and pose_covariances),
         unseen_margin_px=unseen_margin_px, refine_calib=refine_calib)
-    drive, calib = read_drive(drive_dir), read_calib(calib_path)
+    drive, calib = read_drive(drive_dir, image_topic, odom_topic), read_calib(calib_path)
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
     if det_path:
