@@ -14,8 +14,9 @@ recording a robot would have made:
 - odometry ``"odom"``: ``nav_msgs/Odometry`` on ``/odom``; ``"tf"``: the transform
   ``odom -> base_link`` on ``/tf``; ``None``: none.
 - ``stamp0_ns`` is added to every time (epoch stamps); receive times are the stamps plus
-  ``latency_ns``. ``extra_topics`` adds an IMU-like clutter topic (``/imu``, sensor_msgs/Imu),
-  and ``camera_info`` a ``sensor_msgs/CameraInfo`` of that Camera on ``/camera/camera_info``.
+  ``latency_ns``. ``extra_topics`` adds clutter: ``/imu`` (sensor_msgs/Imu, 20 Hz) and a
+  second camera, ``/rear_camera/image_raw/compressed`` (5 frames); ``camera_info`` (a Camera)
+  adds its ``sensor_msgs/CameraInfo`` on ``/camera/camera_info``.
 
 Example:
     >>> # write_recording(read_drive("drive"), "run", "mcap", "compressed")   # run/metadata.yaml
@@ -30,6 +31,12 @@ import numpy as np
 
 IMAGE_TOPIC = "/camera/image_raw"
 INFO_TOPIC = "/camera/camera_info"
+
+
+def cv2_png(img) -> bytes:
+    import cv2
+
+    return cv2.imencode(".png", img)[1].tobytes()
 
 
 def _grey_as(encoding: str, grey: np.ndarray) -> tuple[bytes, int, int]:
@@ -49,14 +56,23 @@ def _grey_as(encoding: str, grey: np.ndarray) -> tuple[bytes, int, int]:
 def write_recording(drive, out, storage: str = "mcap", images: str = "compressed",
                     odometry: str | None = "odom", *, stamp0_ns: int = 1_700_000_000 * 10**9,
                     latency_ns: int = 3_000_000, extra_topics: bool = False, camera_info=None,
-                    frames=None) -> Path:
+                    frames=None, image_topic: str | None = None, encoding_as: str | None = None,
+                    stamp_shift_ns=None) -> Path:
     """Write ``drive`` (a Drive folder) as a recording at ``out``; returns the path to read
-    (the .bag file, or the ROS 2 bag folder). ``frames``: the frame indices to write (all)."""
+    (the .bag file, or the ROS 2 bag folder). ``frames``: the frame indices to write (all);
+    ``image_topic``: instead of the default. Faults, for bad-input tests: ``encoding_as``
+    labels raw images with another encoding; ``stamp_shift_ns`` {frame index: ns} moves frames'
+    header stamps (not their receive times)."""
     from rosbags.typesys import Stores, get_typestore
 
     out = Path(out)
     ros1 = storage == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    if "tf2_msgs/msg/TFMessage" not in ts.types:  # rosbags' ROS 1 store lacks tf2_msgs
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
+                                       "tf2_msgs/msg/TFMessage"))
     T = ts.types
     Time, Header = T["builtin_interfaces/msg/Time"], T["std_msgs/msg/Header"]
     serialize = ts.serialize_ros1 if ros1 else ts.serialize_cdr
@@ -69,24 +85,27 @@ def write_recording(drive, out, storage: str = "mcap", images: str = "compressed
         return stamp0_ns + int(round(float(t) * 1e9))
 
     idx = range(len(drive)) if frames is None else frames
+    topic = image_topic or (IMAGE_TOPIC + "/compressed" if images == "compressed" else IMAGE_TOPIC)
+    shift = stamp_shift_ns or {}
     msgs = []  # (receive ns, topic, msgtype, message)
     for i in idx:
-        ns = ns_of(drive.frame_times[i])
+        recv = ns_of(drive.frame_times[i]) + latency_ns
+        ns = ns_of(drive.frame_times[i]) + int(shift.get(i, 0))
         if images == "compressed":
             data = Path(drive.image_paths[i]).read_bytes()
             fmt = "png" if data[:4] == b"\x89PNG" else "jpeg"
-            msgs.append((ns + latency_ns, IMAGE_TOPIC + "/compressed",
-                         "sensor_msgs/msg/CompressedImage",
+            msgs.append((recv, topic, "sensor_msgs/msg/CompressedImage",
                          T["sensor_msgs/msg/CompressedImage"](
                              header=header(ns, "camera"), format=fmt,
                              data=np.frombuffer(data, np.uint8))))
         else:
             grey = drive.load_image(i)
             data, step, big = _grey_as(images, grey)
-            msgs.append((ns + latency_ns, IMAGE_TOPIC, "sensor_msgs/msg/Image",
+            msgs.append((recv, topic, "sensor_msgs/msg/Image",
                          T["sensor_msgs/msg/Image"](
                              header=header(ns, "camera"), height=grey.shape[0],
-                             width=grey.shape[1], encoding=images, is_bigendian=big, step=step,
+                             width=grey.shape[1], encoding=encoding_as or images,
+                             is_bigendian=big, step=step,
                              data=np.frombuffer(data, np.uint8))))
     if odometry is not None and drive.odometry is not None:
         G = {k: T[f"geometry_msgs/msg/{k}"] for k in (
@@ -125,6 +144,12 @@ def write_recording(drive, out, storage: str = "mcap", images: str = "compressed
                 header=header(ns, "imu"), orientation=q0, orientation_covariance=np.zeros(9),
                 angular_velocity=v0, angular_velocity_covariance=np.zeros(9),
                 linear_acceleration=v0, linear_acceleration_covariance=np.zeros(9))))
+        for i in list(idx)[:5]:  # a second camera: the choice of topic is the user's
+            ns = ns_of(drive.frame_times[i])
+            msgs.append((ns + 2000, "/rear_camera/image_raw/compressed",
+                         "sensor_msgs/msg/CompressedImage", T["sensor_msgs/msg/CompressedImage"](
+                             header=header(ns, "rear_camera"), format="png",
+                             data=np.frombuffer(cv2_png(drive.load_image(i)), np.uint8))))
     if camera_info is not None:
         msgs.append((ns_of(drive.frame_times[0]), INFO_TOPIC, "sensor_msgs/msg/CameraInfo",
                      camera_info_message(T, header(ns_of(drive.frame_times[0]), "camera"),
