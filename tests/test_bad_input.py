@@ -125,7 +125,46 @@ def build_data(root: Path) -> dict:
         out[name] = (root / name, make(root / name))
     (root / "straight").mkdir()
     out["straight"] = (root / "straight", make_bay(root / "straight", path="straight"))
+    (root / "recording").mkdir()
+    out["recording"] = (root / "recording", make_recording(root / "recording"))
     return out
+
+
+def make_recording(folder: Path) -> dict:
+    """make_images' drive (18 frames of 3 rendered images, still odometry) and the same drive
+    as a ROS 2 bag with MCAP storage and compressed images (rec/), written by rosbags."""
+    from ceilnav.formats import read_drive
+    from ceilnav.sim.recording import write_recording
+
+    make_images(folder, n_rows=18)
+    write_recording(read_drive(folder / "drive"), folder / "rec", "mcap", "compressed")
+    return {}
+
+
+def _rewrite_recording(d, **kw):
+    """Replace d/rec by the drive written again with write_recording's options ``kw``."""
+    from ceilnav.formats import read_drive
+    from ceilnav.sim.recording import write_recording
+
+    shutil.rmtree(d / "rec")
+    write_recording(read_drive(d / "drive"), d / "rec", **kw)
+
+
+def _mcap(d) -> Path:
+    return next((d / "rec").glob("*.mcap"))
+
+
+def _flip_middle(p: Path):
+    """Overwrite 64 bytes in the middle of a file (a damaged chunk; the index stays whole)."""
+    data = bytearray(p.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + 64] = bytes(64)
+    p.write_bytes(bytes(data))
+
+
+def rec_detect_args(d, rec="rec", extra=()):
+    return ["survey", "detect", "--drive", d / rec, "--calib", d / "calib.yaml", "--jobs", "1",
+            "-o", d / "out", *extra]
 
 
 # =========================================================================== the cases
@@ -402,6 +441,44 @@ CASES = [
          ("out", "already exists", "--force")),
     Case("output-is-folder", "an output path that is a folder", "survey",
          lambda d, i: (d / "out").mkdir() or solve_args(d), ("out", "is a directory")),
+    # ------------------------------------------------------------------ recordings
+    Case("recording-truncated", "a ROS 2 bag whose .mcap is cut off half way", "recording",
+         lambda d, i: _truncate(_mcap(d)) or rec_detect_args(d),
+         ("rec", "truncated", "end magic")),
+    Case("recording-truncated-file", "a bare .mcap file cut off half way", "recording",
+         lambda d, i: _truncate(_mcap(d)) or rec_detect_args(d, _mcap(d).relative_to(d)),
+         ("rec.mcap", "truncated")),
+    Case("recording-not-a-bag", "a .bag file that holds no ROS bag", "recording",
+         lambda d, i: _put(d / "x.bag", b"not a bag\n" * 50) or rec_detect_args(d, "x.bag"),
+         ("x.bag", "magic")),
+    Case("recording-damaged-chunk", "a recording with a damaged chunk (index intact)",
+         "recording", lambda d, i: _flip_middle(_mcap(d)) or rec_detect_args(d),
+         ("rec", "/camera/image_raw/compressed", "damaged")),
+    Case("recording-wrong-type", "--image-topic naming an odometry topic", "recording",
+         lambda d, i: rec_detect_args(d, extra=["--image-topic", "/odom"]),
+         ("rec", "/odom", "sensor_msgs/Image or sensor_msgs/CompressedImage",
+          "nav_msgs/msg/Odometry")),
+    Case("recording-no-such-topic", "--odom-topic naming a topic the recording lacks",
+         "recording", lambda d, i: rec_detect_args(d, extra=["--odom-topic", "/wheel_odom"]),
+         ("rec", "/wheel_odom", "no such topic", "/odom (nav_msgs/msg/Odometry, 18)")),
+    Case("recording-two-cameras", "two image topics and no --image-topic", "recording",
+         lambda d, i: _rewrite_recording(d, extra_topics=True) or rec_detect_args(d),
+         ("rec", "--image-topic", "/camera/image_raw/compressed (sensor_msgs/msg/"
+          "CompressedImage, 18)", "/rear_camera/image_raw/compressed")),
+    Case("recording-unknown-encoding", "raw images in an encoding ceilnav does not convert "
+         "(yuv422)", "recording",
+         lambda d, i: _rewrite_recording(d, images="mono8", encoding_as="yuv422")
+         or rec_detect_args(d), ("rec", "/camera/image_raw: message 0", "'yuv422'")),
+    Case("recording-stamps-backwards", "an image whose header stamp goes back 0.5 s",
+         "recording", lambda d, i: _rewrite_recording(d, stamp_shift_ns={5: -500_000_000})
+         or rec_detect_args(d), ("rec", "/camera/image_raw/compressed: message 5",
+                                 "stamps that increase")),
+    Case("recording-no-odometry", "a recording without odometry (no Odometry topic, no tf)",
+         "recording", lambda d, i: _rewrite_recording(d, odometry=None) or rec_detect_args(d),
+         ("rec", "nav_msgs/Odometry", "odom -> base_link")),
+    Case("recording-topic-for-folder", "--image-topic given for a drive folder", "recording",
+         lambda d, i: detect_args(d, ["--image-topic", "/camera/image_raw"]),
+         ("drive", "a ROS bag or MCAP recording", "a drive folder")),
 ]
 
 

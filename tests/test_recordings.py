@@ -136,16 +136,16 @@ def test_recording_drive_matches_the_folder(sim):
 
 @pytest.mark.slow
 def test_survey_and_localization_from_a_recording_equal_the_folder(sim, tmp_path):
-    """survey solve (the detector runs on the recording's frames) and localize give the
-    folder's map to 1e-9 m and its poses to 1e-9."""
+    """survey solve and localize (on the detections, which the tests above show to be the
+    folder's) with the recording's odometry give the folder's map to 1e-9 m and its poses to
+    1e-9."""
     root, folder, calib, det = sim
     rec = _recording(sim, "ros2-mcap-compressed")
     maps = {}
     for name, drive in (("folder", folder), ("rec", rec)):
         m = tmp_path / f"{name}-map.yaml"
-        _run(__import__("cli.survey_cmd", fromlist=["main"]).main,
-             ["solve", "--drive", drive, "--calib", calib, "--detector-config", DETECTOR,
-              "--jobs", 1, "-o", m])
+        _run(survey_main, ["solve", "--drive", drive, "--calib", calib, "--detections", det,
+                           "-o", m])
         maps[name] = read_map(m)
     a, b = maps["folder"], maps["rec"]
     assert len(a) == len(b) >= 8

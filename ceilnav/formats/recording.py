@@ -92,7 +92,8 @@ def _reader(path: Path):
         reader = AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
         reader.open()
     except Exception as e:  # rosbags raises several kinds for a damaged file
-        raise FormatError(path, None, READABLE, _one_line(e)) from None
+        raise FormatError(path, None, READABLE, f"a damaged or truncated file "
+                          f"({_one_line(e)})") from None
     for old in [k for k in _READERS if k[0] == key[0]] + list(_READERS)[:-7]:
         _close(_READERS.pop(old, None))
     _READERS[key] = reader
@@ -129,8 +130,8 @@ def _messages(path: Path, reader, connections, topic: str, start=None, stop=None
         except StopIteration:
             return
         except Exception as e:  # a truncated chunk, a bad record, an undecodable message
-            raise FormatError(path, topic, f"{READABLE} (complete, not truncated)",
-                              _one_line(e)) from None
+            raise FormatError(path, topic, f"{READABLE}, whole", f"damaged data "
+                              f"({_one_line(e)})") from None
         yield conn, t_ns, msg
 
 
@@ -340,7 +341,8 @@ def _frame_size(path, where: str, img_type: str, msg) -> tuple[int, int]:
         kind = compressed_kind(msg.data)
         size = compressed_size(msg.data) if kind else None
         if size is None:
-            got = f"format {msg.format!r}" + ("" if kind else ", bytes that are neither")
+            got = f"format {msg.format!r}, " + (f"a damaged {kind.upper()} header" if kind else
+                                                "bytes that are neither")
             raise FormatError(path, where, "a JPEG or PNG compressed image", got)
         return size
     try:
