@@ -108,7 +108,8 @@ def _read_intrinsics(path, drive=None):
     from ceilnav.errors import CeilnavError
 
     p = Path(path)
-    if hasattr(drive, "image_topic") and (path == "camera_info" or not p.exists()):
+    topic_like = path == "camera_info" or (not p.exists() and not p.suffix)  # /camera/info
+    if hasattr(drive, "image_topic") and topic_like:
         from ceilnav.interop.ros_camera_info_topic import read_camera_info_topic
 
         info = read_camera_info_topic(drive.folder, None if path == "camera_info" else path)
