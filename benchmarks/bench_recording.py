@@ -1,12 +1,12 @@
 """`survey detect` from a recording against the same drive as a folder, frames per second.
 
-The drive: the simulated building at 2 fps (the first N_FRAMES frames, 640 x 480, rendered),
+The drive: the simulated building at 2 fps (its first ``--frames`` frames, 640 x 480, rendered),
 its frames stored as JPEG files (quality 95) in a drive folder, and the same JPEG bytes as
 ``sensor_msgs/CompressedImage`` in a ROS 2 bag with MCAP storage (rosbags' writer, with the
-odometry on /odom and an IMU topic at 20 Hz beside them). Both go through the whole command in
+odometry on /odom beside them). Both go through the whole command in
 this process (``survey detect --drive X --calib calib.yaml --config detector.yaml --jobs 2``:
 reading the drive, checking the images, detecting in two worker processes, writing the CSV),
-alternately, ROUNDS times each; the best time of each is reported, with the check that both
+alternately, ``--rounds`` times each after a warm-up run; the best time of each is reported, with the check that both
 wrote the same detections.
 
     uv run python benchmarks/bench_recording.py [--frames 120] [--rounds 2] [--jobs 2]
@@ -47,8 +47,7 @@ def make_drives(root: Path, n: int) -> tuple[Path, Path, Path]:
         (folder / name).write_bytes(buf.tobytes())
         names.append(name)
     write_drive(folder, png.frame_times, names, png.odometry)
-    bag = write_recording(read_drive(folder), root / "run", "mcap", "compressed", stamp0_ns=0,
-                          extra_topics=False)
+    bag = write_recording(read_drive(folder), root / "run", "mcap", "compressed", stamp0_ns=0)
     return folder, bag, root / "sim" / "truth" / "calib.yaml"
 
 
@@ -75,7 +74,8 @@ def main():
         folder, bag, calib = make_drives(root, args.frames)
         size = sum(p.stat().st_size for p in (folder / "images").iterdir())
         mcap = sum(p.stat().st_size for p in bag.glob("*.mcap"))
-        print(f"{args.frames} frames 640x480: JPEG files {size / 1e6:.1f} MB, MCAP {mcap / 1e6:.1f} MB")
+        print(f"{args.frames} frames 640x480: JPEG files {size / 1e6:.1f} MB, "
+              f"MCAP {mcap / 1e6:.1f} MB")
         times = {"folder": [], "mcap": []}
         outs = {"folder": root / "det-folder.csv", "mcap": root / "det-mcap.csv"}
         detect_seconds(folder, calib, outs["folder"], args.jobs)  # warm-up: imports, caches

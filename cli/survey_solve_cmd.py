@@ -182,8 +182,10 @@ def check_survey_input(drive, detections, det_path=None) -> None:
         t = drive.frame_times
         span = [f"frames {a}-{b} (t {t[a]:g}-{t[b]:g} s)" for a, b in pieces]
         gaps = ", ".join(f"{t0:g}-{t1:g} s" for t0, t1 in drive.odometry_gaps())
+        where = "{}: {}".format(*drive.odometry_source()) if hasattr(drive, "image_topic") \
+            else drive.folder / "odometry.csv"
         raise CeilnavError(
-            f"{drive.folder / 'odometry.csv'}: the drive falls apart into {len(pieces)} pieces "
+            f"{where}: the drive falls apart into {len(pieces)} pieces "
             f"that share no odometry: {', '.join(span)} (no odometry at {gaps}); survey each "
             "piece as its own drive, or record the drive again")
 

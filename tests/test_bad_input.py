@@ -150,6 +150,14 @@ def _rewrite_recording(d, **kw):
     write_recording(read_drive(d / "drive"), d / "rec", **kw)
 
 
+def _as_recording(d):
+    """d/drive (as changed) written as the ROS 2 bag d/rec."""
+    from ceilnav.formats import read_drive
+    from ceilnav.sim.recording import write_recording
+
+    write_recording(read_drive(d / "drive"), d / "rec", "mcap", "compressed", stamp0_ns=0)
+
+
 def _mcap(d) -> Path:
     return next((d / "rec").glob("*.mcap"))
 
@@ -476,6 +484,11 @@ CASES = [
     Case("recording-no-odometry", "a recording without odometry (no Odometry topic, no tf)",
          "recording", lambda d, i: _rewrite_recording(d, odometry=None) or rec_detect_args(d),
          ("rec", "nav_msgs/Odometry", "odom -> base_link")),
+    Case("recording-odometry-gap", "a recording whose odometry stops for 6 s (survey solve)",
+         "survey", lambda d, i: _odometry(d, lambda r: r[:101] + r[131:])
+         or _as_recording(d) or ["survey", "solve", "--drive", d / "rec", "--calib",
+                                 d / "calib.yaml", "--detections", d / "det.csv", "-o", d / "out"],
+         ("rec: /odom", "2 pieces", "frames 0-99", "frames 130-316")),
     Case("recording-topic-for-folder", "--image-topic given for a drive folder", "recording",
          lambda d, i: detect_args(d, ["--image-topic", "/camera/image_raw"]),
          ("drive", "a ROS bag or MCAP recording", "a drive folder")),
