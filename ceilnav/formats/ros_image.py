@@ -23,7 +23,7 @@ Example:
     >>> import numpy as np
     >>> data = np.array([[10, 20, 30], [40, 50, 60]], np.uint8).reshape(-1)   # one bgr8 row of 2
     >>> raw_to_grey("bgr8", 1, 2, 6, False, data).tolist()
-    [[19, 49]]
+    [[22, 52]]
     >>> raw_to_grey("mono16", 1, 2, 4, False, np.array([0, 1, 255, 2], np.uint8)).tolist()
     [[1, 2]]
 """
