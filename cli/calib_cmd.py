@@ -100,14 +100,22 @@ def _image_size(text):
     return w, h
 
 
-def _read_intrinsics(path):
-    """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml)."""
+def _read_intrinsics(path, drive=None):
+    """A Camera with the lens of an mrcal .cameramodel (or of a calib.yaml), or, when the drive
+    is a recording, of its sensor_msgs/CameraInfo topic (``camera_info``: the only one; or the
+    topic's name)."""
     from pathlib import Path
 
     from ceilnav.model.camera import Camera
     from ceilnav.errors import CeilnavError
 
     p = Path(path)
+    topic_like = path == "camera_info" or (not p.exists() and not p.suffix)  # /camera/info
+    if hasattr(drive, "image_topic") and topic_like:
+        from ceilnav.interop.ros_camera_info_topic import read_camera_info_topic
+
+        info = read_camera_info_topic(drive.folder, None if path == "camera_info" else path)
+        return Camera(info.lensmodel, info.intrinsics, info.image_size)
     if p.suffix in (".yaml", ".yml"):
         from ceilnav.formats import read_calib
 
@@ -141,8 +149,9 @@ def _detections(drive, path, detector_config=None):
                    "rotations in place and some straight driving.")
 @map_option(help="Map of the known crosses (ceilnav.map YAML).")
 @click.option("--intrinsics", "intrinsics_path", type=click.Path(),
-              help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml. Without "
-                   "it a pinhole is fitted (f/h and the principal point).")
+              help="The lens: an mrcal .cameramodel (calib intrinsics) or a calib.yaml; for a "
+                   "recording also camera_info (its sensor_msgs/CameraInfo topic) or that "
+                   "topic's name. Without it a pinhole is fitted (f/h and the principal point).")
 @detections_option(help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
 @click.option("--image-size", "image_size", metavar="WxH",
               help="Image size in pixels, needed without --intrinsics when the drive's images "
@@ -167,7 +176,8 @@ def _detections(drive, path, detector_config=None):
                required=["drive_dir", "map_path", "output"])
 def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
                 detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
-                report_dir, force):
+                report_dir, force,
+                image_topic=None, odom_topic=None):
     """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
     import numpy as np
 
@@ -182,9 +192,9 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
     if report_dir:
         check_report_writable(report_dir, force)
     size = _image_size(image_size)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     known = read_map(map_path)
-    intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
+    intr = _read_intrinsics(intrinsics_path, drive) if intrinsics_path else None
     det = _detections(drive, det_path, detector_config)
     if len(det) == 0:
         raise CeilnavError(f"{det_path}: no crosses detected in the drive: nothing to "
@@ -241,7 +251,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
 @settings_file(CONFIG, ["detector_config", "localizer_config", "gate_px"], section="check",
                required=["drive_dir", "calib_path", "map_path"])
 def check_cmd(drive_dir, calib_path, map_path, det_path, json_path, detector_config,
-              localizer_config, gate_px, force):
+              localizer_config, gate_px, force, image_topic=None, odom_topic=None):
     """Localize a drive with the runtime localizer and report residuals and pose consistency."""
     import json
 
@@ -251,7 +261,7 @@ def check_cmd(drive_dir, calib_path, map_path, det_path, json_path, detector_con
 
     if json_path:
         check_writable(json_path, force)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     calib = read_calib(calib_path)
     known = read_map(map_path)
     config = None

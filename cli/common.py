@@ -113,8 +113,27 @@ def _path_option(*decls, help: str, required: bool = False):
 
 def drive_option(help: str = "Drive folder (frames.csv, odometry.csv, images).",
                  required: bool = False):
-    """``--drive DIR`` as ``drive_dir``."""
-    return _path_option("--drive", "drive_dir", help=help, required=required)
+    """``--drive PATH`` as ``drive_dir``, with ``--image-topic`` and ``--odom-topic``.
+
+    ``--drive`` takes a drive folder or a robot recording (a ROS 2 bag folder, an .mcap or .db3
+    file, a ROS 1 .bag; ``ceilnav.formats.recording``); the command gets ``image_topic`` and
+    ``odom_topic`` and passes them to ``read_drive``.
+    """
+    drive = _path_option("--drive", "drive_dir", help=help + " Or a recording: a ROS 2 bag "
+                         "folder, an .mcap or .db3 file, a ROS 1 .bag.", required=required)
+    image_topic = click.option(
+        "--image-topic", metavar="TOPIC",
+        help="When --drive is a recording: the sensor_msgs/Image or CompressedImage topic; "
+             "default: the only one.")
+    odom_topic = click.option(
+        "--odom-topic", metavar="TOPIC",
+        help="When --drive is a recording: the nav_msgs/Odometry topic (or a tf2_msgs/TFMessage "
+             "topic with odom -> base_link); default: the only Odometry topic, else /tf.")
+
+    def deco(fn):
+        return drive(image_topic(odom_topic(fn)))
+
+    return deco
 
 
 def calib_option(help: str = "calib.yaml", required: bool = False):
@@ -203,6 +222,8 @@ def check_images(drive, calib=None) -> None:
     from ceilnav.errors import FormatError
 
     want, ref = (calib.camera.image_size, "the camera's") if calib is not None else (None, None)
+    if hasattr(drive, "check_image_sizes"):  # a recording: sizes from the messages' headers
+        return drive.check_image_sizes(want, ref)
     for path in drive.image_paths:
         try:
             with Image.open(path) as im:
@@ -230,5 +251,5 @@ def _blank_hint(drive, n: int = 5) -> str:
             return ": is it the right drive, and the detector's settings (--detector-config)?"
         levels.add(int(img.flat[0]))
     what = "all black" if levels == {0} else f"uniform, grey level {min(levels)}"
-    return (f": the images are blank ({what}, e.g. {drive.image_paths[int(idx[0])].name}); "
+    return (f": the images are blank ({what}, e.g. {drive.frame_name(int(idx[0]))}); "
             "check the camera's exposure and lens cap")

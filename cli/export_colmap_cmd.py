@@ -29,11 +29,18 @@ _in = click.Path(path_type=Path)
 @force_option
 @user_errors
 def colmap_cmd(drive_dir, calib_path, map_path, poses_path, det_path, arm_length, binary,
-               output, force):
+               output, force,
+               image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
     from ceilnav.interop.colmap import export_survey_colmap
 
-    ex = export_survey_colmap(output, read_drive(drive_dir), read_calib(calib_path),
+    drive = read_drive(drive_dir, image_topic, odom_topic)
+    if hasattr(drive, "image_topic"):
+        from ceilnav.errors import CeilnavError
+
+        raise CeilnavError(f"{drive_dir}: COLMAP models name image files: give the drive as a "
+                           "drive folder (frames.csv and its images), not a recording")
+    ex = export_survey_colmap(output, drive, read_calib(calib_path),
                               read_map(map_path), read_poses(poses_path),
                               read_detections(det_path), arm_length_m=arm_length or None,
                               binary=binary, force=force)

@@ -40,12 +40,13 @@ from cli.config import settings_file
 @user_errors
 @settings_file(SETTINGS, required=["drive_dir", "calib_path", "map_path", "output"])
 def main(drive_dir, calib_path, map_path, det_path, output, detector_config, sigma_px, mcap_path,
-         force, settings):
+         force, settings, image_topic=None, odom_topic=None):
     config = config_from_settings(settings)
     check_writable(output, force)  # fail before the work, not after
     if mcap_path:
         check_writable(mcap_path, force)
-    drive, calib, lmap = read_drive(drive_dir), read_calib(calib_path), read_map(map_path)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
+    calib, lmap = read_calib(calib_path), read_map(map_path)
     if mcap_path:
         from ceilnav.interop.mcap_out import check_mcap_times
 

@@ -99,7 +99,7 @@ main.add_command(__import__("cli.survey_report_cmd", fromlist=["report"]).report
 @user_errors
 @settings_file(CONFIG, ["detector_config", "jobs"], section="detect")
 def detect(drive_dir, calib_path, detector_config, print_detector_config, output, debug_dir,
-           jobs, force):
+           jobs, force, image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_drive, write_detections
     from ceilnav.formats.atomic import check_writable
     from cli.common import detect_with_progress
@@ -114,7 +114,7 @@ def detect(drive_dir, calib_path, detector_config, print_detector_config, output
         elif drive_dir:  # what a run without settings would use: sizes measured on the drive
             from ceilnav.detect.drive import config_for_drive
 
-            cfg, _ = config_for_drive(read_drive(drive_dir), calib)
+            cfg, _ = config_for_drive(read_drive(drive_dir, image_topic, odom_topic), calib)
         else:
             cfg = DetectorConfig()
         click.echo(dump_detector_config(cfg), nl=False)
@@ -123,7 +123,7 @@ def detect(drive_dir, calib_path, detector_config, print_detector_config, output
     if missing:
         raise click.UsageError(f"missing {', '.join(missing)}")
     check_writable(output, force)
-    drive = read_drive(drive_dir)
+    drive = read_drive(drive_dir, image_topic, odom_topic)
     calib = read_calib(calib_path) if calib_path else None
     det = detect_with_progress(drive, calib, detector_config, jobs, debug_dir,
                                or_detections=False)

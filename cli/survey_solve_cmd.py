@@ -93,7 +93,8 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
           report_dir, mcap_path, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
-          anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
+          anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force,
+          image_topic=None, odom_topic=None):
     from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
                                  write_poses)
     from ceilnav.formats.atomic import check_writable
@@ -123,7 +124,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
         align_tol_rad=float(rad(align_tol_deg)), refine_existing=refine_existing,
         pose_covariances=bool(poses_path and pose_covariances),
         unseen_margin_px=unseen_margin_px, refine_calib=refine_calib)
-    drive, calib = read_drive(drive_dir), read_calib(calib_path)
+    drive, calib = read_drive(drive_dir, image_topic, odom_topic), read_calib(calib_path)
     if mcap_path:
         from ceilnav.interop.mcap_out import check_mcap_times
 
@@ -193,8 +194,10 @@ def check_survey_input(drive, detections, det_path=None) -> None:
         t = drive.frame_times
         span = [f"frames {a}-{b} (t {t[a]:g}-{t[b]:g} s)" for a, b in pieces]
         gaps = ", ".join(f"{t0:g}-{t1:g} s" for t0, t1 in drive.odometry_gaps())
+        where = "{}: {}".format(*drive.odometry_source()) if hasattr(drive, "image_topic") \
+            else drive.folder / "odometry.csv"
         raise CeilnavError(
-            f"{drive.folder / 'odometry.csv'}: the drive falls apart into {len(pieces)} pieces "
+            f"{where}: the drive falls apart into {len(pieces)} pieces "
             f"that share no odometry: {', '.join(span)} (no odometry at {gaps}); survey each "
             "piece as its own drive, or record the drive again")
 
