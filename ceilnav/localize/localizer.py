@@ -78,6 +78,7 @@ from scipy.stats import chi2
 
 from ceilnav.model.angles import wrap_pi
 from ceilnav.model.camera import Camera
+from ceilnav.localize.consistency import ConsistencyConfig, ConsistencyMonitor
 from ceilnav.localize.global_localization import (GlobalLocalizationConfig, GlobalLocalizer,
                                          footprint_diameter)
 from ceilnav.model.odometry import OdometryNoise, predict, relative_motion
@@ -106,10 +107,12 @@ class LocalizerConfig:
     ambiguity_log_ratio: float = np.log(100.0)
     kidnap_frames: int = 3
     confirm_matches: int = 2  # matched crosses that confirm a hypothesis in a frame
+    confirm_unexplained: float = 0.25  # and at most this share (or one) of its detections not
     p_detect: float = 0.9  # probability that a cross well inside the image is detected
     expected_margin_px: float = 40.0  # a cross this far inside the image is expected to be seen
     lost_sigma_xy: float = 0.5
     global_config: GlobalLocalizationConfig = GlobalLocalizationConfig()
+    consistency: ConsistencyConfig = ConsistencyConfig()
 
 
 @dataclass
@@ -123,6 +126,8 @@ class Track:
     map_term: np.ndarray | None = None  # (3, 3) pose error from the map's errors (see _update)
     confirmed: bool = True  # False: a relocalization from 'lost' no frame has confirmed yet
     near: dict = field(default_factory=dict, repr=False)  # level -> _NearCache (see _nearest)
+    # this frame's update: (detections, matched, near misses, fit_stats) or None
+    fit: tuple | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -139,6 +144,7 @@ class LocalizerOutput:
     event: str = ""  # 'relocalized' when global localization replaced the hypotheses
     hypotheses: list = field(default_factory=list)  # [(pose, probability)] best first
     filter_cov: np.ndarray | None = None  # (3, 3) the filter's own, without the bias terms
+    reason: str = ""  # why the status is not 'ok' (empty when it is)
 
 
 class Localizer:
@@ -197,10 +203,15 @@ class Localizer:
         self._var_phi = float(config.sigma_theta) ** 2
         self._iterations = int(config.iterations)
         self._relinearise_tol = float(config.relinearise_tol)
+        self.monitor = ConsistencyMonitor(config.consistency)
+        self._inconsistent = ""  # the monitor's last verdict
+        self._global_reason = ""  # why global localization's last answer was not adopted
 
     def reset(self, pose=None, cov=None):
         """Forget everything; optionally start from a prior pose (3,) with covariance (3, 3)."""
         self._last_odom = self._last_t = self._fix_t = None
+        self.monitor = ConsistencyMonitor(self.config.consistency)
+        self._inconsistent = self._global_reason = ""
         self.tracks = [] if pose is None else [Track(np.array(pose, float), np.array(cov, float))]
 
     # ------------------------------------------------------------------------------------------
@@ -215,6 +226,9 @@ class Localizer:
         sig = cfg.sigma_px if sigma_px is None else np.maximum(sigma_px, cfg.min_sigma_px)
         event = ""
         n_matched = 0
+        self._global_reason = ""
+        for tr in self.tracks:
+            tr.fit = None
         if k:
             rays = self.camera.unproject(uv, theta)
             best = self._best()
@@ -236,12 +250,19 @@ class Localizer:
                 better = res.status == "ok" and res.best.n_inliers > n_matched
                 if res.hypotheses and res.status != "lost" and (better or lost or best is None):
                     # from a lost belief: 'ambiguous' until a frame confirms it
-                    self._adopt(res, confirmed=best is None or (better and not lost))
+                    sure = self._convincing(res.best.n_inliers, k)
+                    self._adopt(res, confirmed=sure and (best is None or (better and not lost)))
                     event, n_matched = "relocalized", res.best.n_inliers
                     self._fix_t = t
                     if odom is None:
                         self._last_odom = None
+                else:
+                    self._global_reason = res.reason or f"global localization: {res.status}"
         self._manage()
+        best = self.tracks[0] if self.tracks else None
+        if best is not None and best.fit is not None and best.bad_frames == 0:
+            self.monitor.add(*best.fit)
+            self._inconsistent = self.monitor.verdict()
         return self._output(t, k, n_matched, event)
 
     # ------------------------------------------------------------------------------------------
@@ -387,16 +408,20 @@ class Localizer:
         """
         cfg = self.config
         rivals = len(self.tracks) > 1  # weights only matter between rivals
-        assign, used, pose, cov, log_l, lin, th_lin, W, ok = _compiled().track_update(
-            tr.pose, tr.cov, frame.p, frame.R, frame.W, frame.det_R, frame.phi,
-            self._candidates(tr, frame), self.xyt, self.map_cov, self._has_map_cov, self.gate,
-            self._iterations, self._relinearise_tol, rivals)
+        cand = self._candidates(tr, frame)
+        assign, used, pose, cov, log_l, lin, th_lin, W, ok, fit = _compiled().track_update(
+            tr.pose, tr.cov, frame.p, frame.R, frame.W, frame.det_R, frame.phi, cand, self.xyt,
+            self.map_cov, self._has_map_cov, self.gate, self._iterations, self._relinearise_tol,
+            rivals)
         k, n = len(assign), len(used)
         n_unmatched = k - n
+        near = self._near_misses(pose if ok else tr.pose, frame, cand, assign) \
+            if n_unmatched else 0
+        tr.fit = (k, n, near, fit)
         tr.log_w -= self._unmatched_penalty * n_unmatched
         confirming = n >= cfg.confirm_matches
         tr.bad_frames = tr.bad_frames + 1 if n_unmatched >= 2 and not confirming else 0
-        tr.confirmed = tr.confirmed or confirming
+        tr.confirmed = tr.confirmed or (confirming and self._convincing(n, k))
         if not n:
             return 0, k, used
         if not ok:
@@ -412,6 +437,30 @@ class Localizer:
             J[:, 2, 2] = -1.0
             tr.map_term = self._map_term(tr.pose, used, J, W[:, _SYM3])
         return n, k, used
+
+    def _convincing(self, n_matched: int, k: int) -> bool:
+        """Does a frame with n_matched of k detections explained confirm a hypothesis? At least
+        ``confirm_matches`` crosses, and at most one or ``confirm_unexplained`` of the
+        detections unexplained: two crosses among seven detections are what a wrong pose
+        finds by chance (the other five being real crosses it cannot explain)."""
+        cfg = self.config
+        return n_matched >= cfg.confirm_matches and \
+            k - n_matched <= max(1.0, cfg.confirm_unexplained * k)
+
+    def _near_misses(self, pose, frame, cand, assign) -> int:
+        """Unmatched detections within ``consistency.near_miss_m`` of their nearest map cross
+        at the pose (ceilnav.localize.consistency): real crosses whose angle or position
+        disagrees with the map, where false detections would land anywhere."""
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        rot_t = np.array([[c, s], [-s, c]])
+        lim2 = self.config.consistency.near_miss_m ** 2
+        out = 0
+        for n in np.flatnonzero(assign < 0).tolist():
+            d2 = min(float(np.sum((frame.p[lv, n] @ rot_t + pose[:2]
+                                   - self.xyt[cand[lv, n], :2]) ** 2))
+                     for lv in range(cand.shape[0]))
+            out += d2 <= lim2
+        return out
 
     def _map_term(self, pose, j, J, W) -> np.ndarray:
         """The pose error (3, 3) that this frame's map errors alone would cause.
@@ -479,7 +528,8 @@ class Localizer:
     def _output(self, t, k, n_matched, event) -> LocalizerOutput:
         cfg = self.config
         if not self.tracks:
-            return LocalizerOutput(t, "lost", None, None, k, n_matched, 0, event)
+            reason = self._global_reason or ("no crosses in view" if not k else "no hypothesis")
+            return LocalizerOutput(t, "lost", None, None, k, n_matched, 0, event, reason=reason)
         lw = [tr.log_w for tr in self.tracks]
         if len(lw) == 1 and math.isfinite(lw[0]):
             probs = (1.0,)
@@ -487,18 +537,25 @@ class Localizer:
             probs = np.exp(np.array(lw) - max(lw))
             probs /= probs.sum()
         best = self.tracks[0]
-        status = "ok"
-        if len(lw) > 1 and lw[1] >= lw[0] - cfg.ambiguity_log_ratio or not best.confirmed:
-            status = "ambiguous"
+        status, reason = "ok", ""
+        if self._inconsistent:
+            status, reason = "ambiguous", self._inconsistent
+        if len(lw) > 1 and lw[1] >= lw[0] - cfg.ambiguity_log_ratio:
+            status, reason = "ambiguous", f"{len(lw)} hypotheses fit"
+        elif not best.confirmed:
+            status, reason = "ambiguous", "relocalized, not yet confirmed by a later frame"
         var_x, var_y = float(best.cov[0, 0]), float(best.cov[1, 1])
-        if math.sqrt(max(var_x, var_y)) > cfg.lost_sigma_xy or best.bad_frames:
-            status = "lost"
+        if math.sqrt(max(var_x, var_y)) > cfg.lost_sigma_xy:
+            status, reason = "lost", self._global_reason or "position sigma above lost_sigma_xy"
+        elif best.bad_frames:
+            status, reason = "lost", self._global_reason or (
+                f"the detections contradict the pose ({best.bad_frames} frames)")
         hyps = [(tr.pose.copy(), float(pr)) for tr, pr in zip(self.tracks, probs)]
         cov = best.cov if best.map_term is None else best.cov + best.map_term
         if self.mount_cov is not None:
             cov = cov + self._mount_term(best.pose)
         return LocalizerOutput(t, status, best.pose.copy(), cov.copy(), k, n_matched,
-                               len(self.tracks), event, hyps, best.cov.copy())
+                               len(self.tracks), event, hyps, best.cov.copy(), reason)
 
 
 @functools.cache

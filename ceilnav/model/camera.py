@@ -34,7 +34,7 @@ from dataclasses import dataclass, field
 import mrcal
 import numpy as np
 
-from ceilnav.model.angles import quarter_diff, wrap_quarter
+from ceilnav.model.angles import QUARTER, quarter_diff, wrap_quarter
 
 
 @dataclass(frozen=True)
@@ -89,6 +89,42 @@ def _symmetric_angle(d1x, d1y, d2x, d2y):
     z2 = (d2x + 1j * d2y) ** 2
     w = z1 * z1 / (z1 * z1.conj()) + z2 * z2 / (z2 * z2.conj())  # exp(4i alpha_1) + exp(4i alpha_2)
     return wrap_quarter(np.angle(w) / 4)
+
+
+def one_arm_angle(d1, d2):
+    """The other detectors' convention: the image angle of one arm, from both arms' directions.
+
+    d1, d2 (N, 2) the arms' image directions. The arm reported is the one whose direction
+    ``atan2(dv, du)`` modulo pi lies in [0, pi/2) (where both or neither does, within the arms'
+    non-perpendicularity of 0 or pi/2, d1's), and its angle is that direction, in [0, pi/2).
+    It differs from ``symmetric_arm_angle`` by half the arms' deviation from a right angle in
+    the image (several degrees at the edge of a wide lens).
+    """
+    a1 = np.arctan2(d1[..., 1], d1[..., 0]) % np.pi
+    a2 = np.arctan2(d2[..., 1], d2[..., 0]) % np.pi
+    return wrap_quarter(np.where((a1 >= QUARTER) & (a2 < QUARTER), a2, a1))
+
+
+def symmetric_from_one_arm(theta_one, dq_da):
+    """Convert one-arm image angles (``one_arm_angle``) to the symmetric ones ceilnav uses.
+
+    theta_one (N,); dq_da (N, 2, 2) the local map A from robot-plane directions to image
+    directions at each cross (``Camera.dq_da``). The reported arm's image direction is
+    ``d = (cos theta, sin theta)``; on the ceiling the other arm is perpendicular to
+    ``A^-1 d``, so its image direction is ``d' = A J A^-1 d`` with J the quarter turn; the answer
+    is ``symmetric_arm_angle(d, d')``. Exact wherever the reported arm is identified (everywhere
+    but within the arms' non-perpendicularity of 0 and pi/2).
+
+    Example: a conformal image leaves the angle as it is.
+        >>> import numpy as np
+        >>> round(float(symmetric_from_one_arm(np.array([0.3]), 2.0 * np.eye(2)[None])[0]), 12)
+        0.3
+    """
+    c, s = np.cos(theta_one), np.sin(theta_one)
+    a00, a01, a10, a11 = dq_da[:, 0, 0], dq_da[:, 0, 1], dq_da[:, 1, 0], dq_da[:, 1, 1]
+    ux, uy = a11 * c - a01 * s, a00 * s - a10 * c  # det(A) A^-1 d (the scale does not matter)
+    d2x, d2y = -a00 * uy + a01 * ux, -a10 * uy + a11 * ux  # A (-uy, ux): signs do not matter
+    return _symmetric_angle(c, s, d2x, d2y)
 
 
 def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
@@ -243,6 +279,35 @@ class Camera:
         It is +-1 for a conformal image (-1 when mirrored). The angle's dependence on the
         point's position needs the lens's second derivatives, which mrcal does not give.
         """
+        q, A, d1, d2, c, s, px, py = self._arms_in_image(poses, landmarks, depth)
+        A0, A1 = A[:, :, 0], A[:, :, 1]  # (N, 2) each
+        theta_i = symmetric_arm_angle(d1, d2)
+        if not get_gradients:
+            return q, theta_i
+        n = len(q)
+        # dq/dm_xy = (dq/dp_xy) R(theta_r)^T, R^T = [[c, s], [-s, c]]
+        cc, ss = c[:, None], s[:, None]
+        dq_dlandmark = np.stack([A0 * cc - A1 * ss, A0 * ss + A1 * cc], -1)  # (N, 2, 2)
+        dq_dpose = np.empty((n, 2, 3))
+        dq_dpose[:, :, :2] = -dq_dlandmark
+        dq_dpose[:, :, 2] = A0 * py[:, None] - A1 * px[:, None]  # dp/dtheta_r = (p_y, -p_x)
+        out = (q, theta_i, dq_dpose, dq_dlandmark)
+        if get_depth_gradient:
+            out += (A[:, :, 2].copy(),)
+        if get_angle_gradient:
+            cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+            out += (0.5 * cross * (1.0 / np.sum(d1 * d1, 1) + 1.0 / np.sum(d2 * d2, 1)),)
+        return out
+
+    def project_one_arm(self, poses, landmarks, depth=None):
+        """Like ``project`` (q (N, 2), angle (N,)), with the angle in the one-arm convention
+        (``one_arm_angle``) of other detectors: what such a detector would report."""
+        q, _, d1, d2, *_ = self._arms_in_image(poses, landmarks, depth)
+        return q, one_arm_angle(d1, d2)
+
+    def _arms_in_image(self, poses, landmarks, depth):
+        """Pixels q (N, 2), dq/dp_robot A (N, 2, 3), the arms' image directions d1, d2 (N, 2),
+        the poses' cos and sin and the crosses' robot-frame offsets px, py (N,)."""
         poses = np.atleast_2d(np.asarray(poses, float))
         landmarks = np.atleast_2d(np.asarray(landmarks, float))
         poses, landmarks = np.broadcast_arrays(poses, landmarks)
@@ -263,22 +328,7 @@ class Camera:
         cp, sp_ = np.cos(psi)[:, None], np.sin(psi)[:, None]
         d1 = A0 * cp + A1 * sp_  # (N, 2)
         d2 = A1 * cp - A0 * sp_  # (N, 2)
-        theta_i = symmetric_arm_angle(d1, d2)
-        if not get_gradients:
-            return q, theta_i
-        # dq/dm_xy = (dq/dp_xy) R(theta_r)^T, R^T = [[c, s], [-s, c]]
-        cc, ss = c[:, None], s[:, None]
-        dq_dlandmark = np.stack([A0 * cc - A1 * ss, A0 * ss + A1 * cc], -1)  # (N, 2, 2)
-        dq_dpose = np.empty((n, 2, 3))
-        dq_dpose[:, :, :2] = -dq_dlandmark
-        dq_dpose[:, :, 2] = A0 * py[:, None] - A1 * px[:, None]  # dp/dtheta_r = (p_y, -p_x)
-        out = (q, theta_i, dq_dpose, dq_dlandmark)
-        if get_depth_gradient:
-            out += (A[:, :, 2].copy(),)
-        if get_angle_gradient:
-            cross = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
-            out += (0.5 * cross * (1.0 / np.sum(d1 * d1, 1) + 1.0 / np.sum(d2 * d2, 1)),)
-        return out
+        return q, A, d1, d2, c, s, px, py
 
     # ----------------------------------------------------------------------------- image to world
     def unproject(self, q, theta_i) -> CeilingRays:
@@ -289,20 +339,29 @@ class Camera:
         from mrcal's projection gradients; ``da/dq`` is its inverse. The arm angle inverts
         ``symmetric_arm_angle`` through ``dq/da``.
         """
-        q = np.asarray(q, float).reshape(-1, 2)
         theta_i = np.asarray(theta_i, float).reshape(-1)
+        a, dq_da = self._rays(q)
+        det = dq_da[:, 0, 0] * dq_da[:, 1, 1] - dq_da[:, 0, 1] * dq_da[:, 1, 0]
+        # the 2x2 inverse, written out: [[d, -b], [-c, a]] / det
+        da_dq = (dq_da[:, ::-1, ::-1].transpose(0, 2, 1) * _ADJUGATE_SIGNS) / det[:, None, None]
+        phi = arm_angle_from_image(theta_i, dq_da)
+        return CeilingRays(a=a, phi=phi, da_dq=da_dq)
+
+    def dq_da(self, q) -> np.ndarray:
+        """(N, 2, 2) the local map from robot-plane directions (per metre of depth) to image
+        directions at pixels q (N, 2)."""
+        return self._rays(q)[1]
+
+    def _rays(self, q):
+        """Ceiling points per metre of depth a (N, 2) at pixels q (N, 2) and dq/da (N, 2, 2)."""
+        q = np.asarray(q, float).reshape(-1, 2)
         v_cam = mrcal.unproject(q, self.lensmodel, self.intrinsics)  # (N, 3)
         v_robot = _rows_times(v_cam, self._R_robot_cam.T)
         z = v_robot[:, 2:3]
         a = v_robot[:, :2] / z  # (N, 2) ceiling point per metre of depth
         p_cam = v_cam / z  # R^T [a, 1], R being orthonormal
         _, dq_dpcam, _ = mrcal.project(p_cam, self.lensmodel, self.intrinsics, get_gradients=True)
-        dq_da = _rows_times(dq_dpcam, self._R_cam_robot_xy)  # (N, 2, 2)
-        det = dq_da[:, 0, 0] * dq_da[:, 1, 1] - dq_da[:, 0, 1] * dq_da[:, 1, 0]
-        # the 2x2 inverse, written out: [[d, -b], [-c, a]] / det
-        da_dq = (dq_da[:, ::-1, ::-1].transpose(0, 2, 1) * _ADJUGATE_SIGNS) / det[:, None, None]
-        phi = arm_angle_from_image(theta_i, dq_da)
-        return CeilingRays(a=a, phi=phi, da_dq=da_dq)
+        return a, _rows_times(dq_dpcam, self._R_cam_robot_xy)  # (N, 2, 2)
 
     def ceiling_points(self, rays: CeilingRays, depth=None) -> np.ndarray:
         """(N, 2) robot-frame points of the cross centres at the given depth (default h_m)."""
