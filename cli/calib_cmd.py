@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from cli.angle_convention import angle_convention_option
 from cli.common import force_option, user_errors
 from cli.config import settings_file
 
@@ -123,13 +124,20 @@ def _read_intrinsics(path):
         raise CeilnavError(f"{p}: expected an mrcal .cameramodel file, got {msg}") from None
 
 
-def _detections(drive, path, detector_config=None):
-    """The detections CSV when given, else the cross detector over the drive's images."""
-    from ceilnav.formats import read_detections
+def _detections(drive, path, detector_config=None, angle_convention=None, lens=None):
+    """The detections CSV when given, else the cross detector over the drive's images.
+
+    One-arm angles are converted with the lens (``lens``: a Camera); without one (calib ceiling
+    fitting a pinhole) the image is conformal and the two conventions agree."""
+    from ceilnav.formats import read_detections, to_symmetric
     from cli.common import detect_with_progress
 
     if path:
-        return read_detections(path)
+        det = read_detections(path, angle_convention)
+        if lens is None:
+            det.angle_convention = "symmetric"
+            return det
+        return to_symmetric(det, lens)
     return detect_with_progress(drive, detector_config=detector_config)
 
 
@@ -144,6 +152,7 @@ def _detections(drive, path, detector_config=None):
                    "it a pinhole is fitted (f/h and the principal point).")
 @click.option("--detections", "detections_path", type=click.Path(),
               help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
+@angle_convention_option
 @click.option("--image-size", "image_size", metavar="WxH",
               help="Image size in pixels, needed without --intrinsics when the drive's images "
                    "are not the camera's (e.g. placeholders).")
@@ -169,7 +178,8 @@ def _detections(drive, path, detector_config=None):
 @settings_file(CONFIG, ["intrinsics_path", "image_size", "detector_config", "sigma_px",
                         "sigma_theta_deg", "allow_unobservable"], section="ceiling",
                required=["drive_dir", "map_path", "output"])
-def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_size,
+def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, angle_convention,
+                image_size,
                 detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
                 report_dir, force):
     """Calibrate k = f/h (and f, h), principal point, mirroring, mount and tilt from known crosses."""
@@ -189,7 +199,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, detections_path, image_siz
     drive = read_drive(drive_dir)
     known = read_map(map_path)
     intr = _read_intrinsics(intrinsics_path) if intrinsics_path else None
-    det = _detections(drive, detections_path, detector_config)
+    det = _detections(drive, detections_path, detector_config, angle_convention, intr)
     if len(det) == 0:
         raise CeilnavError(f"{detections_path}: no crosses detected in the drive: nothing to "
                            "calibrate from")
@@ -265,7 +275,7 @@ def check_cmd(drive_dir, calib_path, map_path, detections_path, json_path, detec
         from ceilnav.localize.config import read_localizer_config
 
         config = read_localizer_config(localizer_config)
-    det = _detections(drive, detections_path, detector_config)
+    det = _detections(drive, detections_path, detector_config, lens=calib.camera)
     res = check_calibration(drive, calib, known, det, config=config, gate_px=gate_px)
     click.echo(res.table())
     if json_path:

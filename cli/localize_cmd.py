@@ -15,6 +15,7 @@ from ceilnav.formats.atomic import check_writable
 from ceilnav.localize.drive import localize_drive, with_detection_noise
 from ceilnav.localize.localizer import LocalizerConfig
 from ceilnav.localize.config import config_to_dict, read_localizer_config
+from cli.angle_convention import angle_convention_option
 from cli.common import detect_with_progress, force_option, user_errors
 
 
@@ -33,12 +34,13 @@ from cli.common import detect_with_progress, force_option, user_errors
 @click.option("--detector-config", type=click.Path(path_type=Path),
               help="Detector settings (sample_configs/detector.yaml), when detecting.")
 @click.option("--sigma-px", type=float, help="Detection centre sigma in pixels (overrides config).")
+@angle_convention_option
 @click.option("--print-config", is_flag=True, help="Print the effective settings and exit.")
 @force_option
 @click.version_option(package_name="ceilnav")
 @user_errors
 def main(drive_dir, calib_path, map_path, det_path, output, config_path, detector_config,
-         sigma_px, print_config, force):
+         sigma_px, angle_convention, print_config, force):
     config = read_localizer_config(config_path) if config_path else None
     config = with_detection_noise(config or LocalizerConfig(), sigma_px, None)
     if print_config:
@@ -53,7 +55,7 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     if det_path is None:
         detections = detect_with_progress(drive, calib, detector_config)
     else:
-        detections = read_detections(det_path)
+        detections = read_detections(det_path, angle_convention)
         if len(detections) == 0:
             raise CeilnavError(f"{det_path}: no cross detected in the drive: every frame would "
                                "be lost")
@@ -67,6 +69,11 @@ def main(drive_dir, calib_path, map_path, det_path, output, config_path, detecto
     click.echo(f"{len(drive)} frames: {c['ok']} ok, {c['ambiguous']} ambiguous, {c['lost']} lost; "
                f"{result.relocalizations} relocalizations; median position sigma "
                f"{1e3 * med:.2f} mm -> {output}")
+    if result.warnings:
+        click.echo("warning: the input disagrees with the map or the calibration; no frame was "
+                   "reported ok while it did (poses.csv, column reason):", err=True)
+        for w in result.warnings:
+            click.echo(f"  {w}", err=True)
 
 
 if __name__ == "__main__":

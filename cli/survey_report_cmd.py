@@ -7,6 +7,7 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
+from cli.angle_convention import angle_convention_option
 from cli.common import detect_with_progress, force_option, user_errors
 
 
@@ -21,6 +22,7 @@ from cli.common import detect_with_progress, force_option, user_errors
               help="calib.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
               help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
+@angle_convention_option
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path),
               help="True poses (poses.csv) for the error statistics; default: a simulated "
                    "drive's truth/poses.csv when there is one.")
@@ -28,8 +30,10 @@ from cli.common import detect_with_progress, force_option, user_errors
               help="Folder for report.html and the PNGs.")
 @force_option
 @user_errors
-def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force):
-    from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
+def report(map_path, drive_dir, calib_path, det_path, angle_convention, truth_path, outdir,
+           force):
+    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, read_poses,
+                                 to_symmetric)
     from survey.report import build_report, check_report_writable, find_truth
 
     check_report_writable(outdir, force)  # fail before the work, not after
@@ -38,7 +42,7 @@ def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force)
     truth_path = truth_path or find_truth(drive_dir)
     truth = read_poses(truth_path) if truth_path else None
     if det_path:
-        detections = read_detections(det_path)
+        detections = to_symmetric(read_detections(det_path, angle_convention), calib.camera)
     else:
         detections = detect_with_progress(drive, calib)
     inputs = {"map": map_path, "drive": f"{drive_dir} ({len(drive)} frames)",

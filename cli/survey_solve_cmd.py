@@ -9,6 +9,7 @@ import numpy as np
 from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
+from cli.angle_convention import angle_convention_option
 from cli.common import detect_with_progress, force_option, user_errors
 from cli.config import settings_file
 
@@ -31,6 +32,7 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @click.option("--calib", "calib_path", type=click.Path(path_type=Path), help="calib.yaml")
 @click.option("--detections", "det_path", type=click.Path(path_type=Path),
               help="Detections CSV (t,u,v,theta[,sigma_px]); without it the detector runs.")
+@angle_convention_option
 @click.option("--detector-config", type=click.Path(path_type=Path),
               help="Detector settings (sample_configs/detector.yaml), when detecting.")
 @click.option("--jobs", type=click.IntRange(1, 64), default=None,
@@ -86,14 +88,14 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @user_errors
 @settings_file(CONFIG, SOLVE_SETTINGS, section="solve", required=["drive_dir", "calib_path",
                                                                   "output"])
-def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, existing_path,
+def solve(drive_dir, calib_path, det_path, angle_convention, detector_config, jobs, anchors_path, existing_path,
           refine_existing, refine_calib, calib_out, output, poses_path, pose_covariances,
           report_dir, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
           anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force):
-    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
-                                 write_poses)
+    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map,
+                                 to_symmetric, write_map, write_poses)
     from ceilnav.formats.atomic import check_writable
     from ceilnav.model.odometry import OdometryNoise
     from survey.solve import SurveyOptions, solve_drive
@@ -123,7 +125,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
     if det_path:
-        detections = read_detections(det_path)
+        detections = to_symmetric(read_detections(det_path, angle_convention), calib.camera)
     else:
         if drive.odometry is None:  # say so before the detector's long run
             raise CeilnavError(f"{drive.folder}: survey solve needs wheel odometry "

@@ -14,7 +14,8 @@ Example:
 
 from ceilnav.formats.atomic import atomic_write_bytes, atomic_write_text
 from ceilnav.formats.calib import CALIB_FORMAT, Calibration, read_calib, write_calib
-from ceilnav.formats.detections import Detections, read_detections, write_detections
+from ceilnav.formats.detections import (Detections, read_detections, to_symmetric,
+                                         write_detections)
 from ceilnav.formats.drive import Drive, read_drive, write_drive
 from ceilnav.formats.landmark_map import MAP_FORMAT, Map, read_map, write_map
 from ceilnav.formats.poses import STATUSES, Poses, read_poses, write_poses
@@ -22,7 +23,7 @@ from ceilnav.formats.poses import STATUSES, Poses, read_poses, write_poses
 __all__ = [
     "atomic_write_bytes", "atomic_write_text",
     "CALIB_FORMAT", "Calibration", "read_calib", "write_calib",
-    "Detections", "read_detections", "write_detections",
+    "Detections", "read_detections", "to_symmetric", "write_detections",
     "Drive", "read_drive", "write_drive",
     "MAP_FORMAT", "Map", "read_map", "write_map",
     "STATUSES", "Poses", "read_poses", "write_poses",

@@ -22,7 +22,7 @@ import csv
 import io
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +53,7 @@ class CsvTable:
     header: list[str]
     rows: list[list[str]]
     lines: list[int]
+    comments: list[str] = field(default_factory=list)  # '#' lines before the header (text after '#')
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -72,16 +73,22 @@ class CsvTable:
         return f"line {self.lines[i]}, {name}"
 
 
-def read_csv(path, required: list[str], *, min_rows: int = 0) -> CsvTable:
-    """Read ``path`` as a CSV whose header holds the ``required`` columns."""
+def read_csv(path, required: list[str], *, min_rows: int = 0, comments: bool = False) -> CsvTable:
+    """Read ``path`` as a CSV whose header holds the ``required`` columns.
+
+    With ``comments``, lines starting with ``#`` before the header are comments (kept in
+    ``CsvTable.comments``, without the ``#`` and stripped)."""
     path = Path(path)
     text = read_text(path)
     want = ",".join(required)
     reader = csv.reader(io.StringIO(text, newline=""), strict=True)
-    rows, lines = [], []
+    rows, lines, notes = [], [], []
     try:
         for row in reader:
             if not row:
+                continue
+            if comments and not rows and row[0].lstrip().startswith("#"):
+                notes.append(",".join(row).lstrip()[1:].strip())
                 continue
             rows.append([c.strip() for c in row])
             lines.append(reader.line_num)
@@ -109,7 +116,7 @@ def read_csv(path, required: list[str], *, min_rows: int = 0) -> CsvTable:
     if len(rows) - 1 < min_rows:
         raise FormatError(path, None, f"at least {min_rows} data row{'s' * (min_rows > 1)} "
                           f"after the header", f"{len(rows) - 1}")
-    return CsvTable(path, header, rows[1:], lines[1:])
+    return CsvTable(path, header, rows[1:], lines[1:], notes)
 
 
 def check_increasing(table: CsvTable, t: np.ndarray, name: str = "t") -> None:

@@ -1,15 +1,25 @@
 """Detections CSV: one row per detected cross, ``t,u,v,theta`` plus any extra columns.
 
+    # angle: symmetric
     t,u,v,theta,sigma_px
     0.0,312.25,200.5,0.7853981633974483,0.4
     0.0,101.0,388.75,0.1,0.5
     0.1,318.0,206.5,0.79,0.4
 
 t: the frame's time (seconds, as in frames.csv). u, v: the cross centre in raw pixel coordinates
-(u right, v down, of the distorted image). theta: image angle of one arm, ``atan2(dv, du)`` modulo
-pi/2, in [0, pi/2) (any finite value is read and wrapped). Extra columns (``sigma_px``,
-``score``...) are kept: numeric ones as float arrays (empty cells NaN), others as strings.
-Rows need not be sorted.
+(u right, v down, of the distorted image). theta: the cross's image angle in [0, pi/2) (any
+finite value is read and wrapped), in one of two conventions, declared by an optional comment
+line ``# angle: symmetric`` or ``# angle: one-arm`` before the header (none: symmetric):
+
+- ``symmetric`` (ceilnav's, ``ceilnav.model.camera.symmetric_arm_angle``): the four-fold
+  circular mean of both arms' image directions, ``arg(exp(4i alpha_1) + exp(4i alpha_2)) / 4``;
+- ``one-arm`` (``ceilnav.model.camera.one_arm_angle``): the image direction ``atan2(dv, du)``
+  of the arm whose direction modulo pi lies in [0, pi/2).
+
+Under lens distortion the two differ by half the arms' deviation from a right angle in the image
+(several degrees at the edge of a wide lens); ``to_symmetric`` converts with the camera model.
+Extra columns (``sigma_px``, ``score``...) are kept: numeric ones as float arrays (empty cells
+NaN), others as strings. Rows need not be sorted.
 
 Example:
     >>> import numpy as np
@@ -31,6 +41,7 @@ from ceilnav.formats.csvtable import NUMBER_RE, format_csv, read_csv
 from ceilnav.formats.landmark_map import wrap_theta
 
 DETECTION_COLUMNS = ["t", "u", "v", "theta"]
+ANGLE_CONVENTIONS = ("symmetric", "one-arm")
 TIME_TOL = 1e-6  # s: a detection belongs to the frame whose time is within this
 
 
@@ -40,9 +51,10 @@ class Detections:
 
     t:     (K,) frame time of each detection, seconds.
     uv:    (K, 2) cross centre, raw pixels.
-    theta: (K,) image angle of one arm in [0, pi/2).
+    theta: (K,) image angle in [0, pi/2), in the convention ``angle_convention``.
     extra: column name -> (K,) array (float, or str for non-numeric columns).
     source: the file read (for messages); lines: (K,) its line numbers.
+    angle_convention: 'symmetric' (ceilnav's) or 'one-arm' (module docstring).
     """
 
     t: np.ndarray
@@ -51,8 +63,12 @@ class Detections:
     extra: dict = field(default_factory=dict)
     source: Path | None = field(default=None, repr=False)
     lines: np.ndarray | None = field(default=None, repr=False)
+    angle_convention: str = "symmetric"
 
     def __post_init__(self):
+        if self.angle_convention not in ANGLE_CONVENTIONS:
+            raise ValueError(f"angle_convention must be one of {ANGLE_CONVENTIONS}, got "
+                             f"{self.angle_convention!r}")
         self.t = np.asarray(self.t, float).reshape(-1)
         k = len(self.t)
         self.uv = np.asarray(self.uv, float).reshape(k, 2)
@@ -104,15 +120,63 @@ def _extra_column(cells: list[str]) -> np.ndarray:
     return np.array(cells, dtype=object)
 
 
-def read_detections(path) -> Detections:
-    """Read and validate a detections CSV (header ``t,u,v,theta``, extra columns kept)."""
+def read_detections(path, angle_convention: str | None = None) -> Detections:
+    """Read and validate a detections CSV (header ``t,u,v,theta``, extra columns kept).
+
+    angle_convention: what the caller was told the angles are (e.g. ``--angle-convention``);
+    None: the file's declaration (``# angle: ...``), else symmetric. A file that declares the
+    other convention is an error. The angles are returned as read: ``to_symmetric`` converts.
+    """
     path = Path(path)
-    table = read_csv(path, DETECTION_COLUMNS)
+    table = read_csv(path, DETECTION_COLUMNS, comments=True)
+    declared = _declared_convention(table.comments, path)
+    if angle_convention is not None and angle_convention not in ANGLE_CONVENTIONS:
+        raise FormatError(path, "angle convention", " or ".join(ANGLE_CONVENTIONS),
+                          repr(angle_convention))
+    if declared and angle_convention and declared != angle_convention:
+        raise FormatError(path, "'# angle:' line", f"'{angle_convention}' (the convention given)",
+                          f"'{declared}'")
     t, u, v, theta = (table.numbers(c) for c in DETECTION_COLUMNS)
     extra = {name: _extra_column(table.cells(name))
              for name in table.header if name not in DETECTION_COLUMNS}
     return Detections(t=t, uv=np.stack([u, v], -1).reshape(-1, 2), theta=wrap_theta(theta),
-                      extra=extra, source=path, lines=np.array(table.lines, int))
+                      extra=extra, source=path, lines=np.array(table.lines, int),
+                      angle_convention=declared or angle_convention or "symmetric")
+
+
+def _declared_convention(comments, path) -> str | None:
+    """The convention of a ``# angle: NAME`` comment line, or None."""
+    found = None
+    for c in comments:
+        key, sep, value = c.partition(":")
+        if sep and key.strip().lower() == "angle":
+            value = value.strip().lower()
+            if value not in ANGLE_CONVENTIONS:
+                raise FormatError(path, "'# angle:' line", " or ".join(ANGLE_CONVENTIONS),
+                                  repr(value))
+            found = value
+    return found
+
+
+def to_symmetric(det: Detections, camera) -> Detections:
+    """The detections with symmetric angles: one-arm angles converted with the camera model
+    (``ceilnav.model.camera.symmetric_from_one_arm`` at each centre); symmetric ones as they are.
+
+    Example:
+        >>> from ceilnav.model.camera import Camera
+        >>> cam = Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.5)
+        >>> det = Detections([0.0], [[400.0, 300.0]], [0.2], angle_convention="one-arm")
+        >>> out = to_symmetric(det, cam)
+        >>> out.angle_convention, round(float(out.theta[0]), 12)
+        ('symmetric', 0.2)
+    """
+    from ceilnav.model.camera import symmetric_from_one_arm
+
+    if det.angle_convention == "symmetric":
+        return det
+    theta = symmetric_from_one_arm(det.theta, camera.dq_da(det.uv)) if len(det) else det.theta
+    return Detections(det.t, det.uv, wrap_theta(theta), det.extra, det.source, det.lines,
+                      "symmetric")
 
 
 def write_detections(path, det: Detections, force: bool = False) -> None:
@@ -132,4 +196,7 @@ def write_detections(path, det: Detections, force: bool = False) -> None:
         columns.append(a.astype(float).tolist() if a.dtype.kind in "fiub" else
                        [str(x) for x in a.tolist()])
     rows = zip(*columns) if columns else []
-    atomic_write_text(path, format_csv(DETECTION_COLUMNS + names, rows), force=force)
+    text = format_csv(DETECTION_COLUMNS + names, rows)
+    if det.angle_convention != "symmetric":
+        text = f"# angle: {det.angle_convention}\n" + text
+    atomic_write_text(path, text, force=force)

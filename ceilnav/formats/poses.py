@@ -1,16 +1,17 @@
 """Poses CSV: the localizer's output, one row per frame.
 
-    t,x,y,theta,status,cov_xx,cov_xy,cov_xt,cov_yy,cov_yt,cov_tt
-    0.0,1.5,2.25,0.3,ok,1e-06,0.0,0.0,1e-06,0.0,4e-06
-    0.1,1.52,2.25,0.31,ambiguous,,,,,,
-    0.2,,,,lost,,,,,,
+    t,x,y,theta,status,cov_xx,cov_xy,cov_xt,cov_yy,cov_yt,cov_tt,reason
+    0.0,1.5,2.25,0.3,ok,1e-06,0.0,0.0,1e-06,0.0,4e-06,
+    0.1,1.52,2.25,0.31,ambiguous,,,,,,,"relocalized, not yet confirmed by a later frame"
+    0.2,,,,lost,,,,,,,no crosses in view
 
 t seconds (strictly increasing); x, y metres and theta radians of the robot in the world; status
 ``ok``, ``ambiguous`` (a pose, but other explanations fit too) or ``lost`` (no pose: x, y, theta
 and the covariance cells are empty). The six ``cov_*`` columns are the upper triangle of the
 covariance of (x, y, theta) (m^2, m*rad, rad^2); they may be absent from the file or empty on a
-row (unknown), and must be symmetric positive semi-definite when given. Other columns are
-ignored.
+row (unknown), and must be symmetric positive semi-definite when given. ``reason`` (optional,
+text): why the status is not ``ok``, as the localizer said (``LocalizerOutput.reason``). Other
+columns are ignored.
 
 Example:
     >>> import numpy as np
@@ -45,12 +46,14 @@ class Poses:
     xyt:    (N, 3) x, y (m), theta (rad); NaN when lost.
     status: N of 'ok', 'ambiguous', 'lost'.
     cov:    (N, 3, 3) covariance of (x, y, theta); NaN when lost or unknown.
+    reason: N texts, why the status is not 'ok' ('' when it is or unknown).
     """
 
     t: np.ndarray
     xyt: np.ndarray
     status: list[str]
     cov: np.ndarray
+    reason: list[str] | None = None
 
     def __post_init__(self):
         self.t = np.asarray(self.t, float).reshape(-1)
@@ -60,6 +63,9 @@ class Poses:
         self.status = [str(s) for s in self.status]
         if len(self.status) != n:
             raise ValueError(f"{len(self.status)} statuses for {n} poses")
+        self.reason = [""] * n if self.reason is None else [str(r) for r in self.reason]
+        if len(self.reason) != n:
+            raise ValueError(f"{len(self.reason)} reasons for {n} poses")
 
     def __len__(self) -> int:
         return len(self.t)
@@ -86,6 +92,7 @@ def read_poses(path) -> Poses:
                           f"all six covariance columns or none (missing: {', '.join(missing)})",
                           None)
     col = {name: j for j, name in enumerate(table.header)}
+    reason = table.cells("reason") if "reason" in col else None
     xyt = np.full((n, 3), np.nan)
     cov = np.full((n, 3, 3), np.nan)
     status = []
@@ -115,7 +122,7 @@ def read_poses(path) -> Poses:
                                   "an empty cell")
             cov[i, r, k] = cov[i, k, r] = parse_number(c, path, table.key(i, name))
         check_covariance(cov[i], path, f"line {table.lines[i]}, cov")
-    return Poses(t=t, xyt=xyt, status=status, cov=cov)
+    return Poses(t=t, xyt=xyt, status=status, cov=cov, reason=reason)
 
 
 def write_poses(path, poses: Poses, force: bool = False) -> None:
@@ -128,8 +135,9 @@ def write_poses(path, poses: Poses, force: bool = False) -> None:
         s = poses.status[i]
         if s not in STATUSES:
             raise ValueError(f"pose {i}: status must be one of {STATUSES}, got {s!r}")
+        why = poses.reason[i]
         if s == "lost":
-            rows.append([float(t[i]), None, None, None, s] + [None] * 6)
+            rows.append([float(t[i]), None, None, None, s] + [None] * 6 + [why])
             continue
         if not np.all(np.isfinite(poses.xyt[i])):
             raise ValueError(f"pose {i}: status {s} needs a finite x, y, theta")
@@ -137,5 +145,6 @@ def write_poses(path, poses: Poses, force: bool = False) -> None:
         cov = [float(c[r, k]) for r, k in COV_INDEX]
         if np.any(np.isfinite(c)) and not np.all(np.isfinite(c)):
             raise ValueError(f"pose {i}: covariance partly NaN")
-        rows.append([float(t[i])] + [float(x) for x in poses.xyt[i]] + [s] + cov)
-    atomic_write_text(path, format_csv(POSE_COLUMNS + COV_COLUMNS, rows), force=force)
+        rows.append([float(t[i])] + [float(x) for x in poses.xyt[i]] + [s] + cov + [why])
+    atomic_write_text(path, format_csv(POSE_COLUMNS + COV_COLUMNS + ["reason"], rows),
+                      force=force)

@@ -9,13 +9,13 @@ Example (a robot's own code does the same frame by frame with ``Localizer.step``
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
 
 from ceilnav.errors import CeilnavError
-from ceilnav.formats import Calibration, Detections, Drive, Map, Poses
+from ceilnav.formats import Calibration, Detections, Drive, Map, Poses, to_symmetric
 from ceilnav.localize.localizer import Localizer, LocalizerConfig, LocalizerOutput
 
 
@@ -25,6 +25,7 @@ class DriveLocalization:
 
     poses: Poses
     outputs: list[LocalizerOutput]
+    warnings: list[str] = field(default_factory=list)  # the input looked off (Localizer.monitor)
 
     @property
     def counts(self) -> dict[str, int]:
@@ -57,8 +58,10 @@ def localize_drive(drive: Drive, calib: Calibration, lmap: Map, detections: Dete
 
     detections: per-frame crosses (from ``survey detect`` or the detector); a ``sigma_px``
     column, when present, gives each detection's centre sigma. Odometry, when the drive has it,
-    is interpolated at the frame times. ``progress(n)`` is called after each frame.
+    is interpolated at the frame times. ``progress(n)`` is called after each frame. One-arm
+    angles (``Detections.angle_convention``) are converted with the calibration's camera first.
     """
+    detections = to_symmetric(detections, calib.camera)
     rows = detections.group_by_frame(drive.frame_times)
     odo = drive.odometry_at(drive.frame_times) if drive.odometry is not None else None
     sigma = detections.extra.get("sigma_px")
@@ -73,11 +76,12 @@ def localize_drive(drive: Drive, calib: Calibration, lmap: Map, detections: Dete
                        detections.theta[r], None if sigma is None else sigma[r])
         outputs.append(out)
         poses.status[i] = out.status
+        poses.reason[i] = out.reason
         if out.status != "lost":
             poses.xyt[i], poses.cov[i] = out.pose, out.cov
         if progress:
             progress(1)
-    return DriveLocalization(poses, outputs)
+    return DriveLocalization(poses, outputs, loc.monitor.summary())
 
 
 def with_detection_noise(config: LocalizerConfig, sigma_px: float | None,

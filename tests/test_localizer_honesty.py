@@ -1,0 +1,131 @@
+"""Never confidently wrong when the input is off (issue 14, part 3), against the simulator's truth.
+
+Each case is the relocalization scenario's drive (ceilnav.sim.faults) with one fault the
+localizer is not told about; the localizer may say 'ambiguous' or 'lost', but no frame it calls
+'ok' may be more than 0.5 m from the truth, and it must say why. The clean drive stays as it
+was: every frame ok, sub-millimetre.
+"""
+
+import numpy as np
+import pytest
+
+from ceilnav.formats import Detections, read_detections, to_symmetric, write_detections
+from ceilnav.localize.localizer import Localizer, LocalizerConfig
+from ceilnav.model.angles import quarter_diff
+from ceilnav.sim.faults import SIGMA_PX, SIGMA_THETA, faulty_drive
+from ceilnav.sim.scenarios import scenario_camera
+
+
+def _run(fault, seed=0):
+    case = faulty_drive(fault, seed)
+    cfg = LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA)
+    loc = Localizer(case.map_xyt, case.calib_camera, case.map_z, config=cfg)
+    det = case.detections
+    outs = [loc.step(t, case.odometry[i], det.uv[det.rows_of(i)], det.theta[det.rows_of(i)])
+            for i, t in enumerate(case.t)]
+    st = np.array([o.status for o in outs])
+    err = np.array([np.hypot(*(o.pose[:2] - case.truth[i, :2])) if o.pose is not None
+                    else np.nan for i, o in enumerate(outs)])
+    return outs, st, err, loc
+
+
+def test_clean_drive_every_frame_ok_sub_millimetre():
+    outs, st, err, loc = _run("clean")
+    assert np.all(st == "ok")
+    assert 1e3 * np.sqrt(np.mean(err ** 2)) < 0.8
+    assert all(o.reason == "" for o in outs)
+    assert loc.monitor.summary() == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fault, cause", [
+    ("one-arm", "angles"), ("angle-bias", None), ("scale", None), ("mount-yaw", "positions"),
+    ("mirrored", None), ("other-building", None)])
+def test_never_ok_and_far_off(fault, cause):
+    outs, st, err, loc = _run(fault)
+    ok = st == "ok"
+    assert not np.any(ok & (err > 0.5)), np.flatnonzero(ok & (err > 0.5))
+    assert np.mean(ok) < 0.02  # the input is off: (almost) nothing is vouched for
+    assert all(o.reason for o in outs if o.status != "ok")
+    if cause:  # it says what disagrees
+        assert any(w.startswith(cause) for w in loc.monitor.summary())
+
+
+def test_one_arm_angles_differ_by_degrees_and_convert_back_exactly():
+    """The one-arm convention through the camera model and back (symmetric_from_one_arm)."""
+    for mirrored in (False, True):
+        cam = scenario_camera(mirrored)
+        rng = np.random.default_rng(3)
+        n = 4000
+        poses = np.c_[rng.uniform(-1, 1, (n, 2)), rng.uniform(-np.pi, np.pi, n)]
+        crosses = np.c_[rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(0, np.pi / 2, n)]
+        q, sym = cam.project(poses, crosses)
+        q1, one = cam.project_one_arm(poses, crosses)
+        inside = cam.in_image(q, 5.0)
+        assert np.allclose(q, q1)
+        d_one = np.degrees(np.abs(quarter_diff(one, sym)))[inside]
+        assert d_one.max() > 5.0  # several degrees near the edge of this lens
+        back = to_symmetric(Detections(np.zeros(n), q1, one, angle_convention="one-arm"), cam)
+        d = np.degrees(np.abs(quarter_diff(back.theta, sym)))[inside]
+        # exact except where the arm reported is not identified (within the arms'
+        # non-perpendicularity of 0 and pi/2: both or neither arm in [0, pi/2))
+        assert np.mean(d < 1e-7) > 0.97
+        a = np.degrees(one[inside])
+        near_edge = (a < 20.0) | (a > 70.0)  # twice the largest one-arm difference
+        assert np.all((d < 1e-7) | near_edge)
+
+
+def test_declared_convention_round_trips(tmp_path):
+    det = Detections([0.0, 0.1], [[10.0, 20.0], [30.0, 40.5]], [0.25, 1.5],
+                     extra={"sigma_px": np.array([0.2, 0.3])}, angle_convention="one-arm")
+    p = tmp_path / "det.csv"
+    write_detections(p, det)
+    assert p.read_text().startswith("# angle: one-arm\n")
+    back = read_detections(p)
+    assert back.angle_convention == "one-arm"
+    assert np.array_equal(back.theta, det.theta) and np.array_equal(back.uv, det.uv)
+    assert np.array_equal(back.extra["sigma_px"], det.extra["sigma_px"])
+    assert back.lines.tolist() == [3, 4]  # lines counted in the file, the comment included
+    assert read_detections(p, "one-arm").angle_convention == "one-arm"
+    # a symmetric file has no comment line (as every file written before)
+    write_detections(p, Detections([0.0], [[1.0, 2.0]], [0.5]), force=True)
+    assert p.read_text().startswith("t,u,v,theta\n")
+    assert read_detections(p).angle_convention == "symmetric"
+    assert read_detections(p, "one-arm").angle_convention == "one-arm"
+
+
+def test_declared_convention_errors_name_the_file(tmp_path):
+    from ceilnav.errors import FormatError
+
+    p = tmp_path / "det.csv"
+    p.write_text("# angle: one arm\nt,u,v,theta\n0,1,2,0.3\n")
+    with pytest.raises(FormatError, match=r"det.csv: '# angle:' line: expected symmetric or "
+                                          r"one-arm, got 'one arm'"):
+        read_detections(p)
+    p.write_text("# angle: one-arm\nt,u,v,theta\n0,1,2,0.3\n")
+    with pytest.raises(FormatError, match=r"det.csv: .*expected 'symmetric'.*got 'one-arm'"):
+        read_detections(p, "symmetric")
+
+
+@pytest.mark.slow
+def test_one_arm_file_declared_localizes_like_symmetric(tmp_path):
+    """The one-arm drive, declared as such: converted on read, the localizer is back to ok."""
+    from ceilnav.formats import Drive
+    from ceilnav.formats.calib import Calibration
+    from ceilnav.formats.landmark_map import Map
+    from ceilnav.localize.drive import localize_drive
+
+    case = faulty_drive("one-arm", 0)
+    det = case.detections
+    p = tmp_path / "det.csv"
+    write_detections(p, Detections(case.t[det.frame], det.uv, det.theta,
+                                   angle_convention="one-arm"))
+    drive = Drive(tmp_path, case.t, [tmp_path / "none"] * len(case.t),
+                  np.c_[case.t, case.odometry])
+    res = localize_drive(drive, Calibration(case.calib_camera), Map.from_arrays(case.map_xyt,
+                         z=case.map_z), read_detections(p),
+                         LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA))
+    st = np.array(res.poses.status)
+    err = np.hypot(*(res.poses.xyt - case.truth)[:, :2].T)
+    assert np.mean(st == "ok") > 0.97
+    assert not np.any((st == "ok") & (err > 0.005))
