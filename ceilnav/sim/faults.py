@@ -16,7 +16,7 @@ level, then one fault:
 
 Example:
     >>> case = faulty_drive("angle-bias", seed=0)
-    >>> case.calib_camera == case.true_camera, len(case.truth) == len(case.t)
+    >>> case.calib_camera is case.true_camera, len(case.truth) == len(case.t)
     (True, True)
 """
 
