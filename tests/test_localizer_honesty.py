@@ -65,14 +65,15 @@ def test_one_arm_angles_differ_by_degrees_and_convert_back_exactly():
         assert np.allclose(q, q1)
         d_one = np.degrees(np.abs(quarter_diff(one, sym)))[inside]
         assert d_one.max() > 5.0  # several degrees near the edge of this lens
-        back = to_symmetric(Detections(np.zeros(n), q1, one, angle_convention="one-arm"), cam)
-        d = np.degrees(np.abs(quarter_diff(back.theta, sym)))[inside]
-        # exact except where the arm reported is not identified (within the arms'
-        # non-perpendicularity of 0 and pi/2: both or neither arm in [0, pi/2))
-        assert np.mean(d < 1e-7) > 0.97
-        a = np.degrees(one[inside])
-        near_edge = (a < 20.0) | (a > 70.0)  # twice the largest one-arm difference
-        assert np.all((d < 1e-7) | near_edge)
+        det = Detections(np.arange(n) * 0.1, q1, one, angle_convention="one-arm")
+        back = to_symmetric(det, cam)
+        kept = np.flatnonzero(np.isin(det.t, back.t))
+        seen = np.flatnonzero(inside)
+        assert np.mean(np.isin(seen, kept)) > 0.9  # the arm is identified for most crosses
+        d = np.degrees(np.abs(quarter_diff(back.theta, sym[kept])))
+        assert d[inside[kept]].max() < 1e-7  # and converted exactly
+        dropped = np.degrees(one[np.setdiff1d(seen, kept)])
+        assert np.all((dropped < 20.0) | (dropped > 70.0))  # near 0 and pi/2 only
 
 
 def test_declared_convention_round_trips(tmp_path):

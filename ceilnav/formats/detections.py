@@ -162,6 +162,10 @@ def to_symmetric(det: Detections, camera) -> Detections:
     """The detections with symmetric angles: one-arm angles converted with the camera model
     (``ceilnav.model.camera.symmetric_from_one_arm`` at each centre); symmetric ones as they are.
 
+    A one-arm angle within the arms' non-perpendicularity of 0 or pi/2 does not say which arm
+    it is (7 % of crosses spread evenly over the simulated 70-degree lens's image): those rows are dropped
+    (``extra``, ``lines`` follow the rows kept).
+
     Example:
         >>> from ceilnav.model.camera import Camera
         >>> cam = Camera.pinhole(500.0, 320.0, 240.0, (640, 480), h_m=2.5)
@@ -174,9 +178,12 @@ def to_symmetric(det: Detections, camera) -> Detections:
 
     if det.angle_convention == "symmetric":
         return det
-    theta = symmetric_from_one_arm(det.theta, camera.dq_da(det.uv)) if len(det) else det.theta
-    return Detections(det.t, det.uv, wrap_theta(theta), det.extra, det.source, det.lines,
-                      "symmetric")
+    if not len(det):
+        return Detections(det.t, det.uv, det.theta, det.extra, det.source, det.lines)
+    theta, known = symmetric_from_one_arm(det.theta, camera.dq_da(det.uv))
+    return Detections(det.t[known], det.uv[known], wrap_theta(theta[known]),
+                      {n: a[known] for n, a in det.extra.items()}, det.source,
+                      None if det.lines is None else det.lines[known], "symmetric")
 
 
 def write_detections(path, det: Detections, force: bool = False) -> None:

@@ -109,22 +109,32 @@ def symmetric_from_one_arm(theta_one, dq_da):
     """Convert one-arm image angles (``one_arm_angle``) to the symmetric ones ceilnav uses.
 
     theta_one (N,); dq_da (N, 2, 2) the local map A from robot-plane directions to image
-    directions at each cross (``Camera.dq_da``). The reported arm's image direction is
-    ``d = (cos theta, sin theta)``; on the ceiling the other arm is perpendicular to
-    ``A^-1 d``, so its image direction is ``d' = A J A^-1 d`` with J the quarter turn; the answer
-    is ``symmetric_arm_angle(d, d')``. Exact wherever the reported arm is identified (everywhere
-    but within the arms' non-perpendicularity of 0 and pi/2).
+    directions at each cross (``Camera.dq_da``). Returns the symmetric angles (N,) and (N,) True
+    where the arm is identified. The reported arm's image direction is ``d = (cos theta,
+    sin theta)``; on the ceiling the other arm is perpendicular to ``A^-1 d``, so its image
+    direction is ``d' = A J A^-1 d`` with J the quarter turn; the answer is
+    ``symmetric_arm_angle(d, d')``. The angle is known only modulo pi/2, so the arm could also
+    be at theta + pi/2: that reading agrees with the convention only where neither arm lies in
+    [0, pi/2), within the arms' non-perpendicularity of 0 and pi/2; there the arm is not
+    identified (the two readings differ by about the non-perpendicularity).
 
     Example: a conformal image leaves the angle as it is.
         >>> import numpy as np
-        >>> round(float(symmetric_from_one_arm(np.array([0.3]), 2.0 * np.eye(2)[None])[0]), 12)
-        0.3
+        >>> th, known = symmetric_from_one_arm(np.array([0.3]), 2.0 * np.eye(2)[None])
+        >>> round(float(th[0]), 12), bool(known[0])
+        (0.3, True)
     """
-    c, s = np.cos(theta_one), np.sin(theta_one)
     a00, a01, a10, a11 = dq_da[:, 0, 0], dq_da[:, 0, 1], dq_da[:, 1, 0], dq_da[:, 1, 1]
-    ux, uy = a11 * c - a01 * s, a00 * s - a10 * c  # det(A) A^-1 d (the scale does not matter)
-    d2x, d2y = -a00 * uy + a01 * ux, -a10 * uy + a11 * ux  # A (-uy, ux): signs do not matter
-    return _symmetric_angle(c, s, d2x, d2y)
+
+    def other_arm(a):
+        c, s = np.cos(a), np.sin(a)
+        ux, uy = a11 * c - a01 * s, a00 * s - a10 * c  # det(A) A^-1 d (the scale does not matter)
+        return c, s, -a00 * uy + a01 * ux, -a10 * uy + a11 * ux  # A (-uy, ux): signs do not matter
+
+    c, s, d2x, d2y = other_arm(theta_one)
+    _, _, e2x, e2y = other_arm(theta_one + QUARTER)  # the other reading
+    known = np.arctan2(e2y, e2x) % np.pi < QUARTER
+    return _symmetric_angle(c, s, d2x, d2y), known
 
 
 def arm_angle_from_image(theta_i, dq_da, iterations: int = 2):
