@@ -130,3 +130,70 @@ def test_one_arm_file_declared_localizes_like_symmetric(tmp_path):
     err = np.hypot(*(res.poses.xyt - case.truth)[:, :2].T)
     assert np.mean(st == "ok") > 0.97
     assert not np.any((st == "ok") & (err > 0.005))
+
+
+def test_poses_reason_column_round_trips(tmp_path):
+    from ceilnav.formats import Poses, read_poses, write_poses
+
+    n = 3
+    poses = Poses([0.0, 0.1, 0.2], [[1.0, 2.0, 0.5], [1.1, 2.0, 0.5], [np.nan] * 3],
+                  ["ok", "ambiguous", "lost"], np.full((n, 3, 3), np.nan),
+                  reason=["", "angles disagree with the map: mean +2.00 deg, spread 0.3 deg",
+                          "no crosses in view"])
+    p = tmp_path / "poses.csv"
+    write_poses(p, poses)
+    assert p.read_text().splitlines()[0].endswith(",cov_tt,reason")
+    got = read_poses(p)
+    assert got.reason == poses.reason and got.status == poses.status
+
+
+def _write_case(folder, case, convention):
+    """A drive folder (placeholder frames), map, calibration and a detections CSV declaring
+    ``convention`` (None: no declaration) for a faulty drive."""
+    import cv2
+
+    from ceilnav.formats import Map, write_calib, write_drive, write_map
+    from ceilnav.formats.atomic import atomic_write_bytes
+
+    drive = folder / "drive"
+    (drive / "frames").mkdir(parents=True)
+    ok, png = cv2.imencode(".png", np.full((1, 1), 255, np.uint8))
+    names = [f"frames/{i:05d}.png" for i in range(len(case.t))]
+    for n in names:
+        atomic_write_bytes(drive / n, png.tobytes())
+    write_drive(drive, case.t, names, np.c_[case.t, case.odometry])
+    write_map(folder / "map.yaml", Map.from_arrays(case.map_xyt, z=case.map_z))
+    write_calib(folder / "calib.yaml", case.calib_camera)
+    det = case.detections
+    write_detections(folder / "det.csv", Detections(case.t[det.frame], det.uv, det.theta,
+                                                    angle_convention=convention or "symmetric"))
+    return folder
+
+
+@pytest.mark.slow
+def test_localize_command_warns_and_reads_the_declared_convention(tmp_path):
+    from click.testing import CliRunner
+
+    from ceilnav.formats import read_poses
+    from cli.localize_cmd import main
+
+    case = faulty_drive("one-arm", 0)
+    truth = case.truth
+    for convention, flag in ((None, []), ("one-arm", []), (None, ["--angle-convention",
+                                                                   "one-arm"])):
+        folder = _write_case(tmp_path / f"{convention}-{len(flag)}", case, convention)
+        args = ["--drive", str(folder / "drive"), "--calib", str(folder / "calib.yaml"),
+                "--map", str(folder / "map.yaml"), "--detections", str(folder / "det.csv"),
+                "--sigma-px", "0.15", "-o", str(folder / "poses.csv")] + flag
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 0, r.output
+        poses = read_poses(folder / "poses.csv")
+        st = np.array(poses.status)
+        err = np.hypot(*(poses.xyt - truth)[:, :2].T)
+        if convention is None and not flag:  # one-arm angles taken for symmetric ones
+            assert "warning" in r.output and "angles disagree with the map" in r.output
+            assert np.mean(st == "ok") < 0.02 and not np.any((st == "ok") & (err > 0.5))
+            assert all(poses.reason[i] for i in np.flatnonzero(st != "ok"))
+        else:  # declared: converted on read
+            assert "warning" not in r.output
+            assert np.mean(st == "ok") > 0.97 and not np.any((st == "ok") & (err > 0.005))

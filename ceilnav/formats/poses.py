@@ -10,8 +10,8 @@ t seconds (strictly increasing); x, y metres and theta radians of the robot in t
 and the covariance cells are empty). The six ``cov_*`` columns are the upper triangle of the
 covariance of (x, y, theta) (m^2, m*rad, rad^2); they may be absent from the file or empty on a
 row (unknown), and must be symmetric positive semi-definite when given. ``reason`` (optional,
-text): why the status is not ``ok``, as the localizer said (``LocalizerOutput.reason``). Other
-columns are ignored.
+text, written when a frame has one): why the status is not ``ok``, as the localizer said
+(``LocalizerOutput.reason``). Other columns are ignored.
 
 Example:
     >>> import numpy as np
@@ -126,7 +126,8 @@ def read_poses(path) -> Poses:
 
 
 def write_poses(path, poses: Poses, force: bool = False) -> None:
-    """Write poses atomically at full precision; the covariance's upper triangle is written."""
+    """Write poses atomically at full precision; the covariance's upper triangle is written,
+    and the ``reason`` column when a frame has one."""
     t = poses.t
     if not np.all(np.isfinite(t)) or np.any(np.diff(t) <= 0):
         raise ValueError("pose times must be finite and strictly increasing")
@@ -146,5 +147,9 @@ def write_poses(path, poses: Poses, force: bool = False) -> None:
         if np.any(np.isfinite(c)) and not np.all(np.isfinite(c)):
             raise ValueError(f"pose {i}: covariance partly NaN")
         rows.append([float(t[i])] + [float(x) for x in poses.xyt[i]] + [s] + cov + [why])
-    atomic_write_text(path, format_csv(POSE_COLUMNS + COV_COLUMNS + ["reason"], rows),
-                      force=force)
+    header = POSE_COLUMNS + COV_COLUMNS
+    if any(poses.reason):
+        header = header + ["reason"]
+    else:  # every frame ok (or no reason known): the eleven columns alone
+        rows = [r[:-1] for r in rows]
+    atomic_write_text(path, format_csv(header, rows), force=force)
