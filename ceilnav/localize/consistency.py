@@ -67,8 +67,8 @@ class ConsistencyConfig:
     near_miss_share: float = 0.05
 
 
-# fields of a frame's record: detections, matched, near misses, then fit_stats' six
-_N_DET, _N_MATCH, _N_NEAR, _A, _P, _EW, _W, _E2, _MOTION = range(9)
+# fields of a frame's record: detections, matched, near misses, fit_stats' six, motion frames
+_N_DET, _N_MATCH, _N_NEAR, _A, _P, _EW, _W, _E2, _MOTION, _N_MOTION = range(10)
 
 
 class ConsistencyMonitor:
@@ -77,26 +77,22 @@ class ConsistencyMonitor:
     def __init__(self, config: ConsistencyConfig = ConsistencyConfig()):
         self.config = config
         self._frames: deque = deque()
-        self._sum = [0.0] * 11  # window sums: the record's 9 fields, motion frames, -
-        self._total = [0.0] * 11  # the drive's
+        self._sum = [0.0] * 10  # window sums: the record's 9 fields and the motion frames
+        self._total = [0.0] * 10  # the drive's
         self._counts: dict[str, int] = {}  # failing test -> frames
 
     def add(self, n_det: int, n_match: int, n_near: int, fit) -> None:
         """One frame's record: detections, matched, near misses and the fit's ``fit_stats``."""
-        motion = float(fit[5])
-        has_motion = n_match > 0 and math.isfinite(motion)
-        rec = (float(n_det), float(n_match), float(n_near), float(fit[0]), float(fit[1]),
-               float(fit[2]), float(fit[3]), float(fit[4]), motion if has_motion else 0.0,
-               1.0 if has_motion else 0.0, 0.0)
-        s, tot = self._sum, self._total
-        for i in range(11):
-            s[i] += rec[i]
-            tot[i] += rec[i]
-        self._frames.append(rec)
-        if len(self._frames) > self.config.window:
-            old = self._frames.popleft()
-            for i in range(11):
-                s[i] -= old[i]
+        a, p, ew, w, e2, motion = fit.tolist()
+        has_motion = 1.0 if n_match > 0 and math.isfinite(motion) else 0.0
+        rec = (n_det, n_match, n_near, a, p, ew, w, e2, motion if has_motion else 0.0,
+               has_motion)
+        _accumulate(self._sum, rec, 1.0)
+        _accumulate(self._total, rec, 1.0)
+        frames = self._frames
+        frames.append(rec)
+        if len(frames) > self.config.window:
+            _accumulate(self._sum, frames.popleft(), -1.0)
 
     def verdict(self) -> str:
         """'' when the window passes every test, else the first failing test's reason."""
@@ -124,12 +120,15 @@ def _judge(s, cfg: ConsistencyConfig, n_frames: int, where: str, every: bool = F
     """The reasons a window (or the drive's totals, ``every``: all of them) fails the tests."""
     n = s[_N_MATCH]
     found = []
-    if n >= cfg.min_matches:
-        sig = math.sqrt(n / s[_W]) if s[_W] > 0 else math.nan  # typical angle sigma (rad)
+    if n >= cfg.min_matches and s[_W] > 0:
         mean = s[_EW] / s[_W]
-        spread = math.sqrt(max(s[_E2] / n - mean * mean, 0.0))
-        bias_ok = abs(mean) <= cfg.bias_z / math.sqrt(s[_W]) or abs(mean) <= cfg.bias_sigmas * sig
-        if _fails(s[_A], n, cfg) or not bias_ok:
+        # |mean| beyond bias_z standard errors (W^-1/2) and bias_sigmas typical sigmas
+        # ((n / W)^1/2), compared squared
+        m2w = mean * mean * s[_W]
+        bias_ok = m2w <= cfg.bias_z ** 2 or m2w <= cfg.bias_sigmas ** 2 * n
+        if not bias_ok or _fails(s[_A], n, cfg):
+            sig = math.sqrt(n / s[_W])  # typical angle sigma (rad)
+            spread = math.sqrt(max(s[_E2] / n - mean * mean, 0.0))
             found.append(f"angles disagree with the map: mean {math.degrees(mean):+.2f} deg, "
                          f"spread {math.degrees(spread):.2f} deg against a sigma of "
                          f"{math.degrees(sig):.2f} deg ({int(n)} crosses)")
@@ -141,7 +140,7 @@ def _judge(s, cfg: ConsistencyConfig, n_frames: int, where: str, every: bool = F
     if near >= cfg.near_miss_count and near > cfg.near_miss_share * seen:
         found.append(f"near misses: {int(near)} of {int(seen)} detections at a map cross fail "
                      f"its gate (angle convention, scale or calibration off?)")
-    m = s[9]
+    m = s[_N_MOTION]
     if m >= 3 and _fails(s[_MOTION], 3 * m, cfg):
         found.append(f"motion disagrees with the odometry: corrections "
                      f"{math.sqrt(s[_MOTION] / (3 * m)):.1f} times their sigma (RMS; a wrong "
@@ -152,6 +151,20 @@ def _judge(s, cfg: ConsistencyConfig, n_frames: int, where: str, every: bool = F
             found.append(f"{int(unexplained)} of {int(s[_N_DET])} detections matched no cross")
         return "; ".join(found)
     return found[0] if found else ""
+
+
+def _accumulate(s: list, rec: tuple, sign: float) -> None:
+    """s += sign * rec, in place (ten entries, written out: this runs every frame)."""
+    s[0] += sign * rec[0]
+    s[1] += sign * rec[1]
+    s[2] += sign * rec[2]
+    s[3] += sign * rec[3]
+    s[4] += sign * rec[4]
+    s[5] += sign * rec[5]
+    s[6] += sign * rec[6]
+    s[7] += sign * rec[7]
+    s[8] += sign * rec[8]
+    s[9] += sign * rec[9]
 
 
 def _fails(nis_sum: float, dof: float, cfg: ConsistencyConfig) -> bool:

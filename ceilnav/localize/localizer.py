@@ -42,10 +42,18 @@ Per frame:
    while the belief was lost (not in the frame of a contradiction with a sure, better answer),
    it is reported 'ambiguous' until a later frame confirms it (``confirm_matches`` crosses
    matched at the pose the odometry predicts). A contradicted belief is reported as 'lost',
-   never as a confident pose.
-5. Status: 'lost' without hypotheses or when the best one's position sigma exceeds
+   never as a confident pose. Sure, or confirming, means explaining most of the frame's
+   detections too (``_convincing``): two crosses out of seven are what a wrong pose finds by
+   chance when the real crosses' angles or scale are off.
+5. Consistency: the best hypothesis's fit (post-fit residuals of its matched crosses, the
+   unmatched detections right next to a map cross, its correction to the odometry's prediction)
+   goes into running tests over the last frames (ceilnav.localize.consistency): input that is
+   off in a way the model does not know (another angle convention, a scale error, a wrong mount
+   yaw, a mirrored calibration) fails them.
+6. Status: 'lost' without hypotheses or when the best one's position sigma exceeds
    ``lost_sigma_xy``; 'ambiguous' when a rival hypothesis is within ``ambiguity_log_ratio`` of the
-   best or the best is an unconfirmed relocalization; else 'ok'.
+   best, the best is an unconfirmed relocalization, or a consistency test fails; else 'ok'. The
+   output's ``reason`` says why a frame is not 'ok'.
 
 Detections that carry their own centre sigma (the detector's ``sigma_px``) are floored at
 ``min_sigma_px``: on rendered drives the detector's per-detection errors are 0.045 px RMS, but a
