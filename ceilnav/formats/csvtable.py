@@ -53,7 +53,7 @@ class CsvTable:
     header: list[str]
     rows: list[list[str]]
     lines: list[int]
-    comments: list[str] = field(default_factory=list)  # '#' lines before the header (text after '#')
+    comments: list[str] = field(default_factory=list)  # '#' lines before the header, after '#'
 
     def __len__(self) -> int:
         return len(self.rows)

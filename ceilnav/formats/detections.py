@@ -163,8 +163,8 @@ def to_symmetric(det: Detections, camera) -> Detections:
     (``ceilnav.model.camera.symmetric_from_one_arm`` at each centre); symmetric ones as they are.
 
     A one-arm angle within the arms' non-perpendicularity of 0 or pi/2 does not say which arm
-    it is (7 % of crosses spread evenly over the simulated 70-degree lens's image): those rows are dropped
-    (``extra``, ``lines`` follow the rows kept).
+    it is (7 % of crosses spread evenly over the simulated 70-degree lens's image): those rows
+    are dropped (``extra``, ``lines`` follow the rows kept).
 
     Example:
         >>> from ceilnav.model.camera import Camera

@@ -115,7 +115,7 @@ class LocalizerConfig:
     ambiguity_log_ratio: float = np.log(100.0)
     kidnap_frames: int = 3
     confirm_matches: int = 2  # matched crosses that confirm a hypothesis in a frame
-    confirm_unexplained: float = 0.25  # and at most this share (or one) of its detections not
+    confirm_unexplained: float = 0.25  # and at most this share (or one) unexplained (_convincing)
     p_detect: float = 0.9  # probability that a cross well inside the image is detected
     expected_margin_px: float = 40.0  # a cross this far inside the image is expected to be seen
     lost_sigma_xy: float = 0.5
