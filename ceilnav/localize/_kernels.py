@@ -392,7 +392,7 @@ def track_update(pose, cov, p, R, W, det_R, phi, j, xyt, map_cov, use_map_cov, g
 
     Returns assign (K,), the matched crosses (n,), pose (3,), cov (3, 3), the log-likelihood,
     the linearisations (n, 5) last used with their heading, W (n, 6) of the matched, ok and the
-    fit's consistency statistics (``fit_stats``; zeros without a match).
+    fit's consistency statistics (``fit_stats``; zeros and NaN without a match).
     With no match the pose and covariance are the prior's (copies).
     """
     assign, _, lin, Rb, Wb, det_Rb, pb = associate(pose, cov, p, R, W, det_R, phi, j, xyt,
@@ -410,16 +410,13 @@ def track_update(pose, cov, p, R, W, det_R, phi, j, xyt, map_cov, use_map_cov, g
     used = assign[rows]
     if n == 0:
         return (assign, used, pose.copy(), cov.copy(), 0.0, lin[rows], pose[2], Wb[rows], True,
-                np.zeros(FIT_STATS))
+                (0.0, 0.0, 0.0, 0.0, 0.0, np.nan))
     x, P, log_l, lin_last, th_lin, ok = ekf_update(
         pose, cov, lin[rows], Wb[rows], det_Rb[rows], xyt[used], pb[rows], phi[rows],
         iterations, relinearise_tol, likelihood)
     stats = fit_stats(x, pose, cov, P, xyt[used], pb[rows], phi[rows], Rb[rows]) if ok \
-        else np.zeros(FIT_STATS)
+        else (0.0, 0.0, 0.0, 0.0, 0.0, np.nan)
     return assign, used, x, P, log_l, lin_last, th_lin, Wb[rows], ok, stats
-
-
-FIT_STATS = 6  # the entries of fit_stats' answer
 
 
 @numba.njit(cache=True)
@@ -428,38 +425,39 @@ def fit_stats(x, pose0, P0, P, m, p, phi, R):
 
     m (n, 3) the matched crosses, p (n, 2), phi (n,) their observations, R (n, 6) their residual
     covariances; pose0, P0 the prior, P the posterior covariance. With the post-fit residuals
-    ``e = (R(theta)^T (m_xy - xy) - p, (m_theta - theta - phi) mod pi/2)`` returns (6,):
+    ``e = (R(theta)^T (m_xy - xy) - p, (m_theta - theta - phi) mod pi/2)`` returns six floats:
     the angle part ``sum e_t^2 / R_tt``, the position part ``sum e_xy^T R_xy^-1 e_xy``, the
     weighted sums ``sum e_t / R_tt`` and ``sum 1 / R_tt`` (the angle residuals' weighted mean),
     ``sum e_t^2`` and the motion test ``d^T (P0 - P)^-1 d``, ``d = x - pose0``: the correction
     the crosses made to the prediction, whose covariance is ``P0 - P`` for a consistent filter
     (NaN when that is not positive definite).
     """
-    out = np.zeros(FIT_STATS)
+    a_sum = p_sum = ew = w = e2s = 0.0
     c, s = math.cos(x[2]), math.sin(x[2])
-    li = np.empty(5)
     for i in range(m.shape[0]):
-        _linearise(x[0], x[1], x[2], c, s, m[i, 0], m[i, 1], m[i, 2], p[i, 0], p[i, 1], phi[i],
-                   li)
-        e0, e1, e2 = li[0], li[1], li[2]
+        dx, dy = m[i, 0] - x[0], m[i, 1] - x[1]
+        e0 = c * dx + s * dy - p[i, 0]
+        e1 = -s * dx + c * dy - p[i, 1]
+        e2 = (m[i, 2] - x[2] - phi[i] + _HALF) % QUARTER - _HALF
         r00, r01, r11, r22 = R[i, 0], R[i, 1], R[i, 3], R[i, 5]
-        det = r00 * r11 - r01 * r01
-        out[0] += e2 * e2 / r22
-        out[1] += (r11 * e0 * e0 - 2.0 * r01 * e0 * e1 + r00 * e1 * e1) / det
-        out[2] += e2 / r22
-        out[3] += 1.0 / r22
-        out[4] += e2 * e2
-    D = P0 - P
-    Di = np.empty((3, 3))
-    d0, d1 = x[0] - pose0[0], x[1] - pose0[1]
-    d2 = (x[2] - pose0[2] + math.pi) % (2 * math.pi) - math.pi
-    if D[0, 0] > 0.0 and D[0, 0] * D[1, 1] - D[0, 1] * D[1, 0] > 0.0 and _inv3(D, Di) > 0.0:
-        out[5] = (d0 * (Di[0, 0] * d0 + Di[0, 1] * d1 + Di[0, 2] * d2)
-                  + d1 * (Di[1, 0] * d0 + Di[1, 1] * d1 + Di[1, 2] * d2)
-                  + d2 * (Di[2, 0] * d0 + Di[2, 1] * d1 + Di[2, 2] * d2))
-    else:
-        out[5] = np.nan
-    return out
+        a_sum += e2 * e2 / r22
+        p_sum += (r11 * e0 * e0 - 2.0 * r01 * e0 * e1 + r00 * e1 * e1) / (r00 * r11 - r01 * r01)
+        ew += e2 / r22
+        w += 1.0 / r22
+        e2s += e2 * e2
+    # D = P0 - P, symmetric; d^T D^-1 d by the adjugate
+    d00, d01, d02 = P0[0, 0] - P[0, 0], P0[0, 1] - P[0, 1], P0[0, 2] - P[0, 2]
+    d11, d12, d22 = P0[1, 1] - P[1, 1], P0[1, 2] - P[1, 2], P0[2, 2] - P[2, 2]
+    k00, k01, k02 = d11 * d22 - d12 * d12, d12 * d02 - d01 * d22, d01 * d12 - d11 * d02
+    det = d00 * k00 + d01 * k01 + d02 * k02
+    motion = np.nan
+    if d00 > 0.0 and d00 * d11 - d01 * d01 > 0.0 and det > 0.0:
+        v0, v1 = x[0] - pose0[0], x[1] - pose0[1]
+        v2 = (x[2] - pose0[2] + math.pi) % (2 * math.pi) - math.pi
+        motion = (k00 * v0 * v0 + (d00 * d22 - d02 * d02) * v1 * v1 + (d00 * d11 - d01 * d01)
+                  * v2 * v2 + 2.0 * (k01 * v0 * v1 + k02 * v0 * v2
+                                     + (d02 * d01 - d00 * d12) * v1 * v2)) / det
+    return a_sum, p_sum, ew, w, e2s, motion
 
 
 def warm_up():

@@ -37,8 +37,8 @@ Example:
     >>> for _ in range(20):  # 4 crosses a frame, angle residuals of 1.5 deg at a 0.3 deg sigma
     ...     var = np.radians(0.3) ** 2
     ...     e = np.radians(1.5)
-    ...     mon.add(4, 4, 0, np.array([4 * e * e / var, 8.0, 4 * e / var, 4 / var, 4 * e * e, 3.0]))
-    >>> mon.verdict()[:33]
+    ...     why = mon.add(4, 4, 0, (4 * e * e / var, 8.0, 4 * e / var, 4 / var, 4 * e * e, 3.0))
+    >>> why[:33]
     'angles disagree with the map: mea'
 """
 
@@ -81,9 +81,10 @@ class ConsistencyMonitor:
         self._total = [0.0] * 10  # the drive's
         self._counts: dict[str, int] = {}  # failing test -> frames
 
-    def add(self, n_det: int, n_match: int, n_near: int, fit) -> None:
-        """One frame's record: detections, matched, near misses and the fit's ``fit_stats``."""
-        a, p, ew, w, e2, motion = fit.tolist()
+    def add(self, n_det: int, n_match: int, n_near: int, fit) -> str:
+        """One frame's record: detections, matched, near misses and the fit's ``fit_stats``
+        (six floats); returns the verdict on the window with it."""
+        a, p, ew, w, e2, motion = fit
         has_motion = 1.0 if n_match > 0 and math.isfinite(motion) else 0.0
         rec = (n_det, n_match, n_near, a, p, ew, w, e2, motion if has_motion else 0.0,
                has_motion)
@@ -93,10 +94,11 @@ class ConsistencyMonitor:
         frames.append(rec)
         if len(frames) > self.config.window:
             _accumulate(self._sum, frames.popleft(), -1.0)
+        return self.verdict()
 
     def verdict(self) -> str:
         """'' when the window passes every test, else the first failing test's reason."""
-        reason = _judge(self._sum, self.config, len(self._frames), "")
+        reason = _judge(self._sum, self.config)
         if reason:
             key = reason.split(":", 1)[0]
             self._counts[key] = self._counts.get(key, 0) + 1
@@ -109,14 +111,13 @@ class ConsistencyMonitor:
         for key, n in sorted(self._counts.items(), key=lambda kv: -kv[1]):
             out.append(f"{key}: failed on {n} frame{'s' * (n != 1)}")
         if out:
-            msg = _judge(self._total, self.config, int(self._total[_N_DET] > 0), "drive",
-                         every=True)
+            msg = _judge(self._total, self.config, every=True)
             if msg:
                 out.append("over the drive: " + msg)
         return out
 
 
-def _judge(s, cfg: ConsistencyConfig, n_frames: int, where: str, every: bool = False) -> str:
+def _judge(s, cfg: ConsistencyConfig, every: bool = False) -> str:
     """The reasons a window (or the drive's totals, ``every``: all of them) fails the tests."""
     n = s[_N_MATCH]
     found = []

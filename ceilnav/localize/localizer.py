@@ -269,8 +269,7 @@ class Localizer:
         self._manage()
         best = self.tracks[0] if self.tracks else None
         if best is not None and best.fit is not None and best.bad_frames == 0:
-            self.monitor.add(*best.fit)
-            self._inconsistent = self.monitor.verdict()
+            self._inconsistent = self.monitor.add(*best.fit)
         return self._output(t, k, n_matched, event)
 
     # ------------------------------------------------------------------------------------------
