@@ -6,6 +6,8 @@ localizer is not told about; the localizer may say 'ambiguous' or 'lost', but no
 was: every frame ok, sub-millimetre.
 """
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -197,3 +199,23 @@ def test_localize_command_warns_and_reads_the_declared_convention(tmp_path):
         else:  # declared: converted on read
             assert "warning" not in r.output
             assert np.mean(st == "ok") > 0.97 and not np.any((st == "ok") & (err > 0.005))
+
+
+@pytest.mark.slow
+def test_localize_drive_warns_when_nothing_matches():
+    """Another building's crosses: no frame ok, and the warning says nothing matches."""
+    from ceilnav.formats import Drive
+    from ceilnav.formats.calib import Calibration
+    from ceilnav.formats.landmark_map import Map
+    from ceilnav.localize.drive import localize_drive
+
+    case = faulty_drive("other-building", 0)
+    det = case.detections
+    drive = Drive(Path("drive"), case.t, [Path("none")] * len(case.t),
+                  np.c_[case.t, case.odometry])
+    res = localize_drive(drive, Calibration(case.calib_camera),
+                         Map.from_arrays(case.map_xyt, z=case.map_z),
+                         Detections(case.t[det.frame], det.uv, det.theta),
+                         LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA))
+    assert res.counts["ok"] == 0
+    assert any(w.startswith("nothing matches") for w in res.warnings)

@@ -81,7 +81,19 @@ def localize_drive(drive: Drive, calib: Calibration, lmap: Map, detections: Dete
             poses.xyt[i], poses.cov[i] = out.pose, out.cov
         if progress:
             progress(1)
-    return DriveLocalization(poses, outputs, loc.monitor.summary())
+    return DriveLocalization(poses, outputs, loc.monitor.summary() + _lost_warning(outputs))
+
+
+def _lost_warning(outputs) -> list[str]:
+    """A warning when most frames with crosses in view were placed nowhere: the input matches
+    no part of the map (the consistency tests never ran then)."""
+    seen = [o for o in outputs if o.n_detections >= 2]
+    lost = sum(o.status == "lost" for o in seen)
+    if not seen or lost <= 0.5 * len(seen):
+        return []
+    return [f"nothing matches: {lost} of {len(seen)} frames with two or more crosses in view "
+            "were placed nowhere on the map (the wrong map, or the calibration's scale f/h or "
+            "mirroring?)"]
 
 
 def with_detection_noise(config: LocalizerConfig, sigma_px: float | None,
