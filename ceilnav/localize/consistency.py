@@ -20,7 +20,9 @@ frames in which the best hypothesis was updated and not contradicted, and names 
 - ``near misses``: detections that no cross explains (outside the gate) but that lie within
   ``near_miss_m`` of a map cross. A false detection does so rarely (0.5 % of them on a 1.2 m
   grid); a real cross whose angle or position is systematically off, always. It fails when at
-  least ``near_miss_count`` of them make more than ``near_miss_share`` of the window's crosses.
+  least ``near_miss_count`` of them, at as many different map crosses (one cross moved since
+  the survey is the map's error, not the input's), make more than ``near_miss_share`` of the
+  window's crosses.
 - ``motion``: the correction d the crosses make to the predicted pose has covariance
   ``P_prior - P_post`` for a consistent filter, so ``d^T (P_prior - P_post)^-1 d`` is chi-square
   with 3 dof per frame; tested like the angles. A wrong mount yaw turns the camera's motion
@@ -37,7 +39,7 @@ Example:
     >>> for _ in range(20):  # 4 crosses a frame, angle residuals of 1.5 deg at a 0.3 deg sigma
     ...     var = np.radians(0.3) ** 2
     ...     e = np.radians(1.5)
-    ...     why = mon.add(4, 4, 0, (4 * e * e / var, 8.0, 4 * e / var, 4 / var, 4 * e * e, 3.0))
+    ...     why = mon.add(4, 4, (), (4 * e * e / var, 8.0, 4 * e / var, 4 / var, 4 * e * e, 3.0))
     >>> why[:33]
     'angles disagree with the map: mea'
 """
@@ -80,25 +82,36 @@ class ConsistencyMonitor:
         self._sum = [0.0] * 10  # window sums: the record's 9 fields and the motion frames
         self._total = [0.0] * 10  # the drive's
         self._counts: dict[str, int] = {}  # failing test -> frames
+        self._near: dict[int, int] = {}  # map cross -> near misses in the window
+        self._near_total: set[int] = set()
 
-    def add(self, n_det: int, n_match: int, n_near: int, fit) -> str:
-        """One frame's record: detections, matched, near misses and the fit's ``fit_stats``
-        (six floats); returns the verdict on the window with it."""
+    def add(self, n_det: int, n_match: int, near: tuple, fit) -> str:
+        """One frame's record: detections, matched, the map crosses of its near misses and the
+        fit's ``fit_stats`` (six floats); returns the verdict on the window with it."""
         a, p, ew, w, e2, motion = fit
         has_motion = 1.0 if n_match > 0 and math.isfinite(motion) else 0.0
-        rec = (n_det, n_match, n_near, a, p, ew, w, e2, motion if has_motion else 0.0,
-               has_motion)
+        rec = (n_det, n_match, len(near), a, p, ew, w, e2, motion if has_motion else 0.0,
+               has_motion, near)
         _accumulate(self._sum, rec, 1.0)
         _accumulate(self._total, rec, 1.0)
+        for j in near:
+            self._near[j] = self._near.get(j, 0) + 1
+            self._near_total.add(j)
         frames = self._frames
         frames.append(rec)
         if len(frames) > self.config.window:
-            _accumulate(self._sum, frames.popleft(), -1.0)
+            old = frames.popleft()
+            _accumulate(self._sum, old, -1.0)
+            for j in old[10]:
+                if self._near[j] == 1:
+                    del self._near[j]
+                else:
+                    self._near[j] -= 1
         return self.verdict()
 
     def verdict(self) -> str:
         """'' when the window passes every test, else the first failing test's reason."""
-        reason = _judge(self._sum, self.config)
+        reason = _judge(self._sum, self.config, len(self._near))
         if reason:
             key = reason.split(":", 1)[0]
             self._counts[key] = self._counts.get(key, 0) + 1
@@ -111,14 +124,15 @@ class ConsistencyMonitor:
         for key, n in sorted(self._counts.items(), key=lambda kv: -kv[1]):
             out.append(f"{key}: failed on {n} frame{'s' * (n != 1)}")
         if out:
-            msg = _judge(self._total, self.config, every=True)
+            msg = _judge(self._total, self.config, len(self._near_total), every=True)
             if msg:
                 out.append("over the drive: " + msg)
         return out
 
 
-def _judge(s, cfg: ConsistencyConfig, every: bool = False) -> str:
-    """The reasons a window (or the drive's totals, ``every``: all of them) fails the tests."""
+def _judge(s, cfg: ConsistencyConfig, near_crosses: int, every: bool = False) -> str:
+    """The reasons a window (or the drive's totals, ``every``: all of them) fails the tests;
+    near_crosses: the number of different map crosses with near misses."""
     n = s[_N_MATCH]
     found = []
     if n >= cfg.min_matches and s[_W] > 0:
@@ -138,9 +152,11 @@ def _judge(s, cfg: ConsistencyConfig, every: bool = False) -> str:
                          f"{math.sqrt(s[_P] / (2 * n)):.1f} times their sigma (RMS; a wrong "
                          f"scale f/h, lens or mirroring?)")
     near, seen = s[_N_NEAR], s[_N_MATCH] + s[_N_NEAR]
-    if near >= cfg.near_miss_count and near > cfg.near_miss_share * seen:
-        found.append(f"near misses: {int(near)} of {int(seen)} detections at a map cross fail "
-                     f"its gate (angle convention, scale or calibration off?)")
+    if near >= cfg.near_miss_count and near_crosses >= cfg.near_miss_count \
+            and near > cfg.near_miss_share * seen:
+        found.append(f"near misses: {int(near)} of {int(seen)} detections at a map cross "
+                     f"({near_crosses} crosses) fail its gate (angle convention, scale or "
+                     f"calibration off?)")
     m = s[_N_MOTION]
     if m >= 3 and _fails(s[_MOTION], 3 * m, cfg):
         found.append(f"motion disagrees with the odometry: corrections "
@@ -155,7 +171,7 @@ def _judge(s, cfg: ConsistencyConfig, every: bool = False) -> str:
 
 
 def _accumulate(s: list, rec: tuple, sign: float) -> None:
-    """s += sign * rec, in place (ten entries, written out: this runs every frame)."""
+    """s += sign * rec[:10], in place (written out: this runs every frame)."""
     s[0] += sign * rec[0]
     s[1] += sign * rec[1]
     s[2] += sign * rec[2]

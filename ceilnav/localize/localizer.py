@@ -134,7 +134,7 @@ class Track:
     map_term: np.ndarray | None = None  # (3, 3) pose error from the map's errors (see _update)
     confirmed: bool = True  # False: a relocalization from 'lost' no frame has confirmed yet
     near: dict = field(default_factory=dict, repr=False)  # level -> _NearCache (see _nearest)
-    # this frame's update: (detections, matched, near misses, fit_stats) or None
+    # this frame's update: (detections, matched, near-miss crosses, fit_stats) or None
     fit: tuple | None = field(default=None, repr=False)
 
 
@@ -423,7 +423,7 @@ class Localizer:
         k, n = len(assign), len(used)
         n_unmatched = k - n
         near = self._near_misses(pose if ok else tr.pose, frame, cand, assign) \
-            if n_unmatched else 0
+            if n_unmatched else ()
         tr.fit = (k, n, near, fit)
         tr.log_w -= self._unmatched_penalty * n_unmatched
         confirming = n >= cfg.confirm_matches
@@ -454,20 +454,22 @@ class Localizer:
         return n_matched >= cfg.confirm_matches and \
             k - n_matched <= max(1.0, cfg.confirm_unexplained * k)
 
-    def _near_misses(self, pose, frame, cand, assign) -> int:
-        """Unmatched detections within ``consistency.near_miss_m`` of their nearest map cross
-        at the pose (ceilnav.localize.consistency): real crosses whose angle or position
-        disagrees with the map, where false detections would land anywhere."""
+    def _near_misses(self, pose, frame, cand, assign) -> tuple:
+        """The map crosses (indices) that unmatched detections lie within
+        ``consistency.near_miss_m`` of, at the pose (ceilnav.localize.consistency): real crosses
+        whose angle or position disagrees with the map, where false detections would land
+        anywhere."""
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rot_t = np.array([[c, s], [-s, c]])
         lim2 = self.config.consistency.near_miss_m ** 2
-        out = 0
+        out = []
         for n in np.flatnonzero(assign < 0).tolist():
-            d2 = min(float(np.sum((frame.p[lv, n] @ rot_t + pose[:2]
-                                   - self.xyt[cand[lv, n], :2]) ** 2))
-                     for lv in range(cand.shape[0]))
-            out += d2 <= lim2
-        return out
+            d2, j = min((float(np.sum((frame.p[lv, n] @ rot_t + pose[:2]
+                                       - self.xyt[cand[lv, n], :2]) ** 2)), int(cand[lv, n]))
+                        for lv in range(cand.shape[0]))
+            if d2 <= lim2:
+                out.append(j)
+        return tuple(out)
 
     def _map_term(self, pose, j, J, W) -> np.ndarray:
         """The pose error (3, 3) that this frame's map errors alone would cause.
