@@ -6,9 +6,9 @@ from pathlib import Path
 
 import click
 
-from cli.common import (Group, calib_option, detections_option, detector_config_option,
-                        drive_option, force_option, jobs_option, map_option, output_option,
-                        sigma_px_option, user_errors)
+from cli.common import (Group, angle_convention_option, calib_option, detections_option,
+                        detector_config_option, drive_option, force_option, jobs_option,
+                        map_option, output_option, sigma_px_option, user_errors)
 from cli.config import settings_file
 
 CONFIG = "ceilnav.calib-config"  # sample_configs/calib.yaml: sections intrinsics, ceiling, check
@@ -134,13 +134,20 @@ def _read_intrinsics(path, drive=None):
         raise CeilnavError(f"{p}: expected an mrcal .cameramodel file, got {msg}") from None
 
 
-def _detections(drive, path, detector_config=None):
-    """The detections CSV when given, else the cross detector over the drive's images."""
-    from ceilnav.formats import read_detections
+def _detections(drive, path, detector_config=None, angle_convention=None, lens=None):
+    """The detections CSV when given, else the cross detector over the drive's images.
+
+    One-arm angles are converted with the lens (``lens``: a Camera); without one (calib ceiling
+    fitting a pinhole) the image is conformal and the two conventions agree."""
+    from ceilnav.formats import read_detections, to_symmetric
     from cli.common import detect_with_progress
 
     if path:
-        return read_detections(path)
+        det = read_detections(path, angle_convention)
+        if lens is None:
+            det.angle_convention = "symmetric"
+            return det
+        return to_symmetric(det, lens)
     return detect_with_progress(drive, detector_config=detector_config)
 
 
@@ -153,6 +160,7 @@ def _detections(drive, path, detector_config=None):
                    "recording also camera_info (its sensor_msgs/CameraInfo topic) or that "
                    "topic's name. Without it a pinhole is fitted (f/h and the principal point).")
 @detections_option(help="Detections CSV (t,u,v,theta[,sigma_px]); default: run the detector.")
+@angle_convention_option
 @click.option("--image-size", "image_size", metavar="WxH",
               help="Image size in pixels, needed without --intrinsics when the drive's images "
                    "are not the camera's (e.g. placeholders).")
@@ -174,7 +182,7 @@ def _detections(drive, path, detector_config=None):
 @settings_file(CONFIG, ["intrinsics_path", "image_size", "detector_config", "sigma_px",
                         "sigma_theta_deg", "allow_unobservable"], section="ceiling",
                required=["drive_dir", "map_path", "output"])
-def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
+def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, angle_convention, image_size,
                 detector_config, sigma_px, sigma_theta_deg, allow_unobservable, output,
                 report_dir, force,
                 image_topic=None, odom_topic=None):
@@ -195,7 +203,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
     drive = read_drive(drive_dir, image_topic, odom_topic)
     known = read_map(map_path)
     intr = _read_intrinsics(intrinsics_path, drive) if intrinsics_path else None
-    det = _detections(drive, det_path, detector_config)
+    det = _detections(drive, det_path, detector_config, angle_convention, intr)
     if len(det) == 0:
         raise CeilnavError(f"{det_path}: no crosses detected in the drive: nothing to "
                            "calibrate from")
@@ -237,6 +245,7 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
 @calib_option(help="calib.yaml.")
 @map_option(help="Map of the crosses.")
 @detections_option(help="Detections CSV; default: run the detector.")
+@angle_convention_option
 @click.option("--json", "json_path", type=click.Path(dir_okay=False),
               help="Also write the numbers to this JSON file.")
 @detector_config_option()
@@ -250,7 +259,8 @@ def ceiling_cmd(drive_dir, map_path, intrinsics_path, det_path, image_size,
 @user_errors
 @settings_file(CONFIG, ["detector_config", "localizer_config", "gate_px"], section="check",
                required=["drive_dir", "calib_path", "map_path"])
-def check_cmd(drive_dir, calib_path, map_path, det_path, json_path, detector_config,
+def check_cmd(drive_dir, calib_path, map_path, det_path, angle_convention, json_path,
+              detector_config,
               localizer_config, gate_px, force, image_topic=None, odom_topic=None):
     """Localize a drive with the runtime localizer and report residuals and pose consistency."""
     import json
@@ -269,7 +279,7 @@ def check_cmd(drive_dir, calib_path, map_path, det_path, json_path, detector_con
         from ceilnav.localize.config import read_localizer_config
 
         config = read_localizer_config(localizer_config)
-    det = _detections(drive, det_path, detector_config)
+    det = _detections(drive, det_path, detector_config, angle_convention, calib.camera)
     res = check_calibration(drive, calib, known, det, config=config, gate_px=gate_px)
     click.echo(res.table())
     if json_path:

@@ -158,6 +158,18 @@ def detector_config_option(help: str = "Detector settings file (sample_configs/d
     return _path_option("--detector-config", "detector_config", help=help)
 
 
+def angle_convention_option(fn):
+    """``--angle-convention symmetric|one-arm`` as ``angle_convention``: the image angle of
+    ``--detections`` (docs/formats.md), converted with the camera model on read."""
+    from ceilnav.formats.detections import ANGLE_CONVENTIONS
+
+    return click.option(
+        "--angle-convention", type=click.Choice(ANGLE_CONVENTIONS), default=None,
+        help="The angle convention of --detections: symmetric (ceilnav's, the mean of both arms) "
+             "or one-arm (one arm's atan2(dv, du), other detectors'), converted with the camera "
+             "model; default: the file's '# angle:' line, else symmetric.")(fn)
+
+
 def jobs_option(help: str = "Worker processes", default: int | None = None):
     """``--jobs N`` (N >= 1) as ``jobs``; the default None is one process per core."""
     return click.option("--jobs", type=click.IntRange(min=1), default=default,

@@ -13,9 +13,9 @@ from ceilnav.formats import read_calib, read_detections, read_drive, read_map, w
 from ceilnav.formats.atomic import check_writable
 from ceilnav.localize.config import SETTINGS, config_from_settings
 from ceilnav.localize.drive import localize_drive
-from cli.common import (Command, calib_option, detect_with_progress, detections_option,
-                        detector_config_option, drive_option, force_option, map_option,
-                        output_option, sigma_px_option, user_errors)
+from cli.common import (Command, angle_convention_option, calib_option, detect_with_progress,
+                        detections_option, detector_config_option, drive_option, force_option,
+                        map_option, output_option, sigma_px_option, user_errors)
 from cli.config import settings_file
 
 
@@ -28,6 +28,7 @@ from cli.config import settings_file
 @map_option()
 @detections_option(help="Detections CSV (t,u,v,theta); without it the detector runs on the "
                         "images.")
+@angle_convention_option
 @output_option(help="poses.csv to write.")
 @detector_config_option()
 @sigma_px_option(help="Detection centre sigma in pixels (a sigma_px column of the detections "
@@ -39,8 +40,8 @@ from cli.config import settings_file
 @click.version_option(package_name="ceilnav")
 @user_errors
 @settings_file(SETTINGS, required=["drive_dir", "calib_path", "map_path", "output"])
-def main(drive_dir, calib_path, map_path, det_path, output, detector_config, sigma_px, mcap_path,
-         force, settings, image_topic=None, odom_topic=None):
+def main(drive_dir, calib_path, map_path, det_path, angle_convention, output, detector_config,
+         sigma_px, mcap_path, force, settings, image_topic=None, odom_topic=None):
     config = config_from_settings(settings)
     check_writable(output, force)  # fail before the work, not after
     if mcap_path:
@@ -54,7 +55,7 @@ def main(drive_dir, calib_path, map_path, det_path, output, detector_config, sig
     if det_path is None:
         detections = detect_with_progress(drive, calib, detector_config)
     else:
-        detections = read_detections(det_path)
+        detections = read_detections(det_path, angle_convention)
         if len(detections) == 0:
             raise CeilnavError(f"{det_path}: no cross detected in the drive: every frame would "
                                "be lost")
@@ -72,6 +73,11 @@ def main(drive_dir, calib_path, map_path, det_path, output, detector_config, sig
     click.echo(f"{len(drive)} frames: {c['ok']} ok, {c['ambiguous']} ambiguous, {c['lost']} lost; "
                f"{result.relocalizations} relocalizations; median position sigma "
                f"{1e3 * med:.2f} mm -> {output}" + (f", {mcap_path}" if mcap_path else ""))
+    if result.warnings:
+        click.echo("warning: the input disagrees with the map or the calibration; no frame was "
+                   "reported ok while it did (poses.csv, column reason):", err=True)
+        for w in result.warnings:
+            click.echo(f"  {w}", err=True)
 
 
 if __name__ == "__main__":

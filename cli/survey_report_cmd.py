@@ -7,8 +7,8 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from cli.common import (Command, calib_option, detect_with_progress, detections_option,
-                        drive_option, force_option, user_errors)
+from cli.common import (Command, angle_convention_option, calib_option, detect_with_progress,
+                        detections_option, drive_option, force_option, user_errors)
 
 
 @click.command("report", cls=Command,
@@ -20,6 +20,7 @@ from cli.common import (Command, calib_option, detect_with_progress, detections_
 @drive_option(required=True)
 @calib_option(required=True)
 @detections_option()
+@angle_convention_option
 @click.option("--truth", "truth_path", type=click.Path(path_type=Path),
               help="True poses (poses.csv) for the error statistics; default: a simulated "
                    "drive's truth/poses.csv when there is one.")
@@ -27,7 +28,7 @@ from cli.common import (Command, calib_option, detect_with_progress, detections_
               help="Folder for report.html and the PNGs.")
 @force_option
 @user_errors
-def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force,
+def report(map_path, drive_dir, calib_path, det_path, angle_convention, truth_path, outdir, force,
            image_topic=None, odom_topic=None):
     from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
     from survey.report import build_report, check_report_writable, find_truth
@@ -38,7 +39,7 @@ def report(map_path, drive_dir, calib_path, det_path, truth_path, outdir, force,
     truth_path = truth_path or find_truth(drive_dir)
     truth = read_poses(truth_path) if truth_path else None
     if det_path:
-        detections = read_detections(det_path)
+        detections = to_symmetric(read_detections(det_path, angle_convention), calib.camera)
     else:
         detections = detect_with_progress(drive, calib)
     inputs = {"map": map_path, "drive": f"{drive_dir} ({len(drive)} frames)",

@@ -9,9 +9,10 @@ import numpy as np
 from tqdm import tqdm
 
 from ceilnav.errors import CeilnavError
-from cli.common import (POSITIVE, Command, calib_option, detect_with_progress, detections_option,
-                        detector_config_option, drive_option, force_option, jobs_option,
-                        output_option, sigma_px_option, user_errors)
+from cli.common import (POSITIVE, Command, angle_convention_option, calib_option,
+                        detect_with_progress, detections_option, detector_config_option,
+                        drive_option, force_option, jobs_option, output_option, sigma_px_option,
+                        user_errors)
 from cli.config import settings_file
 
 
@@ -32,6 +33,7 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @drive_option()
 @calib_option()
 @detections_option()
+@angle_convention_option
 @detector_config_option()
 @jobs_option(help="Detection processes")
 @click.option("--anchors", "anchors_path", type=click.Path(path_type=Path),
@@ -88,15 +90,15 @@ SOLVE_SETTINGS = ["detector_config", "sigma_px", "sigma_theta_deg", "odometry_al
 @user_errors
 @settings_file(CONFIG, SOLVE_SETTINGS, section="solve", required=["drive_dir", "calib_path",
                                                                   "output"])
-def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, existing_path,
-          refine_existing, refine_calib, calib_out, output, poses_path, pose_covariances,
+def solve(drive_dir, calib_path, det_path, angle_convention, detector_config, jobs, anchors_path,
+          existing_path, refine_existing, refine_calib, calib_out, output, poses_path, pose_covariances,
           report_dir, mcap_path, sigma_px,
           sigma_theta_deg, odometry_alpha, odometry_inflate, huber_k, outlier_p,
           min_observations, merge_m, merge_deg, max_rounds, max_iterations, anchor_sigma_xy,
           anchor_sigma_theta_deg, align_tol_m, align_tol_deg, unseen_margin_px, force,
           image_topic=None, odom_topic=None):
-    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, write_map,
-                                 write_poses)
+    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map,
+                                 to_symmetric, write_map, write_poses)
     from ceilnav.formats.atomic import check_writable
     from ceilnav.model.odometry import OdometryNoise
     from survey.solve import SurveyOptions, solve_drive
@@ -132,7 +134,7 @@ def solve(drive_dir, calib_path, det_path, detector_config, jobs, anchors_path, 
     anchors = read_map(anchors_path) if anchors_path else None
     existing = read_map(existing_path) if existing_path else None
     if det_path:
-        detections = read_detections(det_path)
+        detections = to_symmetric(read_detections(det_path, angle_convention), calib.camera)
     else:
         if drive.odometry is None:  # say so before the detector's long run
             raise CeilnavError(f"{drive.folder}: survey solve needs wheel odometry "
