@@ -113,15 +113,6 @@ def test_a_detector_file_given_as_config_says_to_use_detector_config():
         assert "detector.yaml" in line and "--detector-config" in line, line
 
 
-def test_localizer_files_of_the_interim_format_name_still_load(tmp_path):
-    f = tmp_path / "old.yaml"
-    f.write_text((SAMPLES / "localizer.yaml").read_text().replace(
-        "format: ceilnav.localizer-config", "format: ceilnav.localize.localizer-config"))
-    assert read_localizer_config(f) == read_localizer_config(SAMPLES / "localizer.yaml")
-    assert printed(localize_main, [], "--config", f) == printed(
-        localize_main, [], "--config", SAMPLES / "localizer.yaml")
-
-
 def test_every_sample_config_runs_through_its_commands(tmp_path):
     """Each sample file is read by every command it is for, as they read it for a run."""
     from ceilnav.formats import write_calib

@@ -65,7 +65,7 @@ def _run(main, args):
 
 
 def _detect(drive, calib, out, jobs=1, extra=()):
-    return _run(survey_main, ["detect", "--drive", drive, "--calib", calib, "--config", DETECTOR,
+    return _run(survey_main, ["detect", "--drive", drive, "--calib", calib, "--detector-config", DETECTOR,
                               "--jobs", jobs, "-o", out, *extra])
 
 

@@ -223,7 +223,6 @@ class SettingsFormat:
 
     sections: section name -> {key: value type}; the single section ``None`` for a file whose
               settings are at the top level.
-    aliases:  older names of this format, read the same.
     hints:    another format's name -> what to do with such a file (said in the error when a
               file of that format is given here).
     """
@@ -231,7 +230,6 @@ class SettingsFormat:
     name: str
     version: int
     sections: dict
-    aliases: tuple = ()
     hints: dict = field(default_factory=dict)
 
     def defaults(self, section=None) -> dict:
@@ -257,9 +255,9 @@ def read_settings(path, fmt: SettingsFormat) -> dict:
 
 
 def check_settings_format(doc: dict, path, fmt: SettingsFormat) -> None:
-    """``format`` is the format's name (or an older name of it) and ``version`` its version."""
+    """``format`` is the format's name and ``version`` its version."""
     name = doc.get("format", MISSING)
-    if not isinstance(name, str) or name not in (fmt.name, *fmt.aliases):
+    if not isinstance(name, str) or name != fmt.name:
         hint = fmt.hints.get(name) if isinstance(name, str) else None
         raise FormatError(path, "format", repr(fmt.name),
                           describe(name) + (f" ({hint})" if hint else ""))

@@ -17,8 +17,7 @@ update from crosses: ``sigma = no_odometry_sigma_speed * tau`` (an unknown veloc
 over the gap; docs/localization.md).
 
 Every key is optional; unknown keys are an error. The file is one of the settings files of
-``ceilnav.formats.settings`` (``SETTINGS`` describes it), and ``localize --config`` reads it;
-files that name the format ``ceilnav.localize.localizer-config`` are read the same.
+``ceilnav.formats.settings`` (``SETTINGS`` describes it), and ``localize --config`` reads it.
 
 Example:
     >>> cfg = config_from_settings({"sigma_px": 0.2, "ambiguity_ratio": 100.0})
@@ -70,8 +69,7 @@ _TYPES = {
     "lost_sigma_xy": Number(**_pos), "no_odometry_sigma_speed": Number(**_pos),
     "no_odometry_sigma_turn_deg": Number(**_pos)}
 SETTINGS = SettingsFormat(FORMAT, 1, {None: {k: replace(t, default=_DEFAULTS[k])
-                                             for k, t in _TYPES.items()}},
-                          aliases=("ceilnav.localize.localizer-config",))
+                                             for k, t in _TYPES.items()}})
 KEYS = tuple(_TYPES)
 
 
