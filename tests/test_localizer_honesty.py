@@ -194,7 +194,9 @@ def test_localize_command_warns_and_reads_the_declared_convention(tmp_path):
         err = np.hypot(*(poses.xyt - truth)[:, :2].T)
         if convention is None and not flag:  # one-arm angles taken for symmetric ones
             assert "warning" in r.output and "angles disagree with the map" in r.output
-            assert np.mean(st == "ok") < 0.02 and not np.any((st == "ok") & (err > 0.5))
+            # (the default angle sigma, 0.5 deg, lets a few frames near the image centre pass:
+            # right to the millimetre)
+            assert np.mean(st == "ok") < 0.1 and not np.any((st == "ok") & (err > 0.005))
             assert all(poses.reason[i] for i in np.flatnonzero(st != "ok"))
         else:  # declared: converted on read
             assert "warning" not in r.output
