@@ -90,7 +90,7 @@ def test_declared_convention_round_trips(tmp_path):
     assert np.array_equal(back.extra["sigma_px"], det.extra["sigma_px"])
     assert back.lines.tolist() == [3, 4]  # lines counted in the file, the comment included
     assert read_detections(p, "one-arm").angle_convention == "one-arm"
-    # a symmetric file has no comment line (as every file written before)
+    # a symmetric file has no comment line (as survey detect writes them)
     write_detections(p, Detections([0.0], [[1.0, 2.0]], [0.5]), force=True)
     assert p.read_text().startswith("t,u,v,theta\n")
     assert read_detections(p).angle_convention == "symmetric"
