@@ -90,7 +90,7 @@ def test_declared_convention_round_trips(tmp_path):
     assert np.array_equal(back.extra["sigma_px"], det.extra["sigma_px"])
     assert back.lines.tolist() == [3, 4]  # lines counted in the file, the comment included
     assert read_detections(p, "one-arm").angle_convention == "one-arm"
-    # a symmetric file has no comment line (as every file written before)
+    # a symmetric file has no comment line (as survey detect writes them)
     write_detections(p, Detections([0.0], [[1.0, 2.0]], [0.5]), force=True)
     assert p.read_text().startswith("t,u,v,theta\n")
     assert read_detections(p).angle_convention == "symmetric"
@@ -194,7 +194,9 @@ def test_localize_command_warns_and_reads_the_declared_convention(tmp_path):
         err = np.hypot(*(poses.xyt - truth)[:, :2].T)
         if convention is None and not flag:  # one-arm angles taken for symmetric ones
             assert "warning" in r.output and "angles disagree with the map" in r.output
-            assert np.mean(st == "ok") < 0.02 and not np.any((st == "ok") & (err > 0.5))
+            # (the default angle sigma, 0.5 deg, lets a few frames near the image centre pass:
+            # right to the millimetre)
+            assert np.mean(st == "ok") < 0.1 and not np.any((st == "ok") & (err > 0.005))
             assert all(poses.reason[i] for i in np.flatnonzero(st != "ok"))
         else:  # declared: converted on read
             assert "warning" not in r.output
