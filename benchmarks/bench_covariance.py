@@ -18,7 +18,8 @@ import numpy as np
 
 from survey.solve.ba import information_matrix
 from survey.solve.covariance import landmark_marginals, landmark_marginals_dense
-from survey.solve.graph import Graph, odometry_factors
+from ceilnav.estimation.residuals import odometry_factors
+from survey.solve.graph import Graph
 
 from bench_survey import CAM, NOISE, SIGMA_PX, SIGMA_TH, simulate
 

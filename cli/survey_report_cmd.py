@@ -30,7 +30,8 @@ from cli.common import (Command, angle_convention_option, calib_option, detect_w
 @user_errors
 def report(map_path, drive_dir, calib_path, det_path, angle_convention, truth_path, outdir, force,
            image_topic=None, odom_topic=None):
-    from ceilnav.formats import read_calib, read_detections, read_drive, read_map, read_poses
+    from ceilnav.formats import (read_calib, read_detections, read_drive, read_map, read_poses,
+                                 to_symmetric)
     from survey.report import build_report, check_report_writable, find_truth
 
     check_report_writable(outdir, force)  # fail before the work, not after

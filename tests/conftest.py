@@ -1,7 +1,18 @@
-"""Shared test set-up: hypothesis runs derandomized, so every run draws the same examples."""
+"""Shared test set-up: bytecode is written, hypothesis runs derandomized (every run draws the
+same examples), one demo run is shared."""
 
-import matplotlib
-from hypothesis import HealthCheck, settings
+import os
+import sys
+
+# A machine that sets PYTHONDONTWRITEBYTECODE makes every Python process of the run (the xdist
+# workers, the commands run as subprocesses, the detector's spawned workers) compile scipy,
+# matplotlib, mrcal and numba from source again: about 10 s each. The run writes the bytecode
+# (into .venv and the __pycache__ folders git ignores) and every later process reads it.
+os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+sys.dont_write_bytecode = False
+
+import matplotlib  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 matplotlib.use("Agg")
 

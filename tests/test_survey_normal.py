@@ -1,5 +1,5 @@
-"""The bundle adjustment's normal equations and their factorisation (survey.solve.normal,
-survey.solve.sparse_ldl, survey.solve._ba_kernels) against the plain forms they replace:
+"""The bundle adjustment's normal equations and their factorisation (ceilnav.estimation.normal,
+ceilnav.estimation.sparse_ldl, ceilnav.estimation._kernels) against the plain forms they replace:
 J^T W J from the sparse Jacobian, SuperLU's solve, and the bundle adjustment's optimum."""
 
 from dataclasses import replace
@@ -17,8 +17,8 @@ from ceilnav.sim.trajectory import lawnmower
 from ceilnav.sim.world import jittered_grid
 from survey.solve import SurveyOptions, solve_survey
 from survey.solve.ba import _Linearizer, solve_graph, total_cost
-from survey.solve.normal import NormalPattern, symmetric_from_upper
-from survey.solve.sparse_ldl import NotPositiveDefinite, SparseLDL
+from ceilnav.estimation.normal import NormalPattern, symmetric_from_upper
+from ceilnav.estimation.sparse_ldl import NotPositiveDefinite, SparseLDL
 
 CAM = Camera("LENSMODEL_OPENCV5", [600.0, 600.0, 320.0, 240.0, -0.2, 0.05, 0.0, 0.0, 0.0],
              (640, 480), mount=Mount(0.1, 0.02, 0.3), h_m=2.5)

@@ -32,10 +32,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ceilnav.estimation.residuals import odometry_factors, sqrt_information
-
-__all__ = ["Graph", "odometry_factors", "sqrt_information"]  # the graph's odometry factors
-
 
 @dataclass
 class Graph:

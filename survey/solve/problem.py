@@ -19,10 +19,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ceilnav.errors import CeilnavError
+from ceilnav.estimation.residuals import odometry_factors
 from ceilnav.formats import Map
 from ceilnav.model.camera import Camera, CeilingRays
 from ceilnav.model.observations import PlanarObs, planar_obs
-from survey.solve.graph import Graph, odometry_factors
+from survey.solve.graph import Graph
 from survey.solve.options import SurveyOptions
 
 

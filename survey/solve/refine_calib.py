@@ -104,7 +104,7 @@ class RefinedCalibration:
     det_residuals: np.ndarray
     history: list = field(default_factory=list)
     rms_px: tuple = (np.nan, np.nan)  # RMS pixel residual (before, after)
-    passes: list = field(default_factory=list)  # per pass: detections, rms_px, cost (solve.py)
+    passes: list = field(default_factory=list)  # per pass: detections, rms_px, cost (calib_stage.py)
 
     def changes(self) -> dict:
         """name -> (start value, refined value), in calib.yaml units."""
