@@ -287,6 +287,7 @@ def test_export_refuses_to_overwrite_without_force(sim, tmp_path):
 
 
 # ---------------------------------------------------------------- localize / survey solve --mcap
+@pytest.mark.slow
 def test_localize_writes_the_mcap_of_its_poses(demo_run, tmp_path):
     from cli.localize_cmd import main as localize_main
 
@@ -318,6 +319,7 @@ def test_localize_writes_the_mcap_of_its_poses(demo_run, tmp_path):
     assert r.exit_code == 0, r.output
 
 
+@pytest.mark.slow
 def test_survey_solve_writes_the_mcap_of_its_map(demo_run, tmp_path):
     from cli.survey_cmd import main as survey_main
 

@@ -98,6 +98,7 @@ def _recording(sim, kind, **kw):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", list(KINDS))
 def test_survey_detect_from_a_recording_equals_the_folder(sim, kind, tmp_path):
     root, folder, calib, det = sim
@@ -120,6 +121,7 @@ def test_frames_stream_into_spawned_workers(sim, tmp_path):
     assert len(list((tmp_path / "drawn").glob("frame_*.png"))) == N_FRAMES
 
 
+@pytest.mark.slow
 def test_recording_drive_matches_the_folder(sim):
     """Times, odometry (from Odometry or tf) and every decoded frame, against the folder."""
     _, folder, _, _ = sim
@@ -164,6 +166,7 @@ def test_survey_and_localization_from_a_recording_equal_the_folder(sim, tmp_path
     np.testing.assert_allclose(pb.xyt, pa.xyt, rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_epoch_stamps_keep_microseconds_in_the_csv(sim, tmp_path):
     """Epoch header stamps (1.7e9 s) with 123456789 ns in them: the detections CSV has each
     frame's stamp to better than a microsecond."""
@@ -179,6 +182,7 @@ def test_epoch_stamps_keep_microseconds_in_the_csv(sim, tmp_path):
     assert np.max(np.abs(t - want)) < 1e-6
 
 
+@pytest.mark.slow
 def test_the_image_topic_is_chosen_or_the_choice_is_listed(sim, tmp_path):
     """With a second camera and an IMU in the bag, reading without --image-topic lists the
     image topics with their types and counts; --image-topic picks one."""
@@ -199,6 +203,7 @@ def test_the_image_topic_is_chosen_or_the_choice_is_listed(sim, tmp_path):
         read_drive(rec, image_topic="/imu")
 
 
+@pytest.mark.slow
 def test_camera_info_topic_gives_the_lens(sim, tmp_path):
     """calib ceiling --intrinsics camera_info (or the topic's name): the lens of the
     recording's CameraInfo, bit for bit the calibration's (ROS 1 and ROS 2 field names)."""

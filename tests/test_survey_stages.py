@@ -145,6 +145,7 @@ def test_map_build_names_the_anchors_and_equals_solve_survey(run):
     assert {"associate", "rounds", "heights", "align", "covariance", "map"} <= set(whole.timings)
 
 
+@pytest.mark.slow
 def test_heights_stage_finds_the_cross_off_the_reference_ceiling():
     scn = build_scenario("multi-height", seed=0)
     cam, xyt, z = scn.camera, scn.scene.crosses, scn.scene.z
