@@ -17,19 +17,14 @@ from collections import Counter
 
 import numpy as np
 
-from ceilnav.localize.localizer import Localizer, LocalizerConfig
 from ceilnav.model.angles import wrap_pi
-from ceilnav.sim.faults import FAULTS, SIGMA_PX, SIGMA_THETA, faulty_drive
+from ceilnav.sim.faults import FAULTS, faulty_drive
 
 
 def run_case(fault: str, seed: int):
     """(outputs, drive, localizer) of one faulty drive."""
     case = faulty_drive(fault, seed)
-    cfg = LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA)
-    loc = Localizer(case.map_xyt, case.calib_camera, case.map_z, config=cfg)
-    det = case.detections
-    outs = [loc.step(t, case.odometry[i], det.uv[det.rows_of(i)], det.theta[det.rows_of(i)])
-            for i, t in enumerate(case.t)]
+    outs, loc = case.localize()
     return outs, case, loc
 
 

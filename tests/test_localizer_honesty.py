@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ceilnav.formats import Detections, read_detections, to_symmetric, write_detections
-from ceilnav.localize.localizer import Localizer, LocalizerConfig
+from ceilnav.localize.localizer import LocalizerConfig
 from ceilnav.model.angles import quarter_diff
 from ceilnav.sim.faults import SIGMA_PX, SIGMA_THETA, faulty_drive
 from ceilnav.sim.scenarios import scenario_camera
@@ -20,11 +20,7 @@ from ceilnav.sim.scenarios import scenario_camera
 
 def _run(fault, seed=0):
     case = faulty_drive(fault, seed)
-    cfg = LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA)
-    loc = Localizer(case.map_xyt, case.calib_camera, case.map_z, config=cfg)
-    det = case.detections
-    outs = [loc.step(t, case.odometry[i], det.uv[det.rows_of(i)], det.theta[det.rows_of(i)])
-            for i, t in enumerate(case.t)]
+    outs, loc = case.localize()
     st = np.array([o.status for o in outs])
     err = np.array([np.hypot(*(o.pose[:2] - case.truth[i, :2])) if o.pose is not None
                     else np.nan for i, o in enumerate(outs)])

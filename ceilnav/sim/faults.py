@@ -50,6 +50,18 @@ class FaultyDrive:
     calib_camera: Camera  # what the localizer believes
     kidnap_frame: int | None
 
+    def localize(self):
+        """(outputs (N,), localizer): the runtime localizer over the drive, frame by frame, told
+        the drive's noise (SIGMA_PX, SIGMA_THETA) and the given map and calibration only."""
+        from ceilnav.localize.localizer import Localizer, LocalizerConfig
+
+        cfg = LocalizerConfig(sigma_px=SIGMA_PX, sigma_theta=SIGMA_THETA)
+        loc = Localizer(self.map_xyt, self.calib_camera, self.map_z, config=cfg)
+        det = self.detections
+        outs = [loc.step(t, self.odometry[i], det.uv[det.rows_of(i)], det.theta[det.rows_of(i)])
+                for i, t in enumerate(self.t)]
+        return outs, loc
+
 
 def faulty_drive(fault: str, seed: int = 0, angle_bias: float = np.radians(2.0),
                  scale: float = 0.02, mount_yaw: float = np.radians(3.0)) -> FaultyDrive:
