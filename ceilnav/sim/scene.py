@@ -198,8 +198,7 @@ def _random_lights(rng, crosses, box, tiles, origin, density, n_touching, arm_le
     for _ in range(n_touching):
         if len(crosses) == 0:
             break
-        k = rng.integers(len(crosses))
-        arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
+        k, arm = _random_arm(rng, crosses)
         reach = rng.uniform(0.7, 0.95) * arm_length / 2  # light edge this far from the centre
         ln, w = rng.uniform(0.4, 1.2), rng.uniform(0.2, 0.6)
         off = rng.uniform(-0.3, 0.3) * ln
@@ -238,8 +237,7 @@ def _random_cables(rng, crosses, box, density, n_touching, arm_length, clear) ->
     for _ in range(n_touching):
         if len(crosses) == 0:
             break
-        k = rng.integers(len(crosses))
-        arm = crosses[k, 2] + rng.integers(4) * np.pi / 2
+        k, arm = _random_arm(rng, crosses)
         d = np.array([np.cos(arm), np.sin(arm)])
         p = crosses[k, :2] + d * rng.uniform(0.55, 0.95) * arm_length / 2
         ang = arm + np.pi / 2 + rng.uniform(-0.6, 0.6)
@@ -260,6 +258,12 @@ def light_corners(lights: np.ndarray) -> np.ndarray:
     lx, ly = local[None, :, 0] * hl[:, None], local[None, :, 1] * hw[:, None]
     return np.stack([lights[:, None, 0] + c[:, None] * lx - s[:, None] * ly,
                      lights[:, None, 1] + s[:, None] * lx + c[:, None] * ly], -1)
+
+
+def _random_arm(rng, crosses):
+    """(index, world direction) of a random arm of a random cross of ``crosses`` (M, 3)."""
+    k = rng.integers(len(crosses))
+    return k, crosses[k, 2] + rng.integers(4) * np.pi / 2
 
 
 def _rect_distance(p, L) -> np.ndarray:
